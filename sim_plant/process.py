@@ -38,7 +38,6 @@ import dataclasses
 import math
 import signal
 import socket
-import struct
 import sys
 import time
 from array import array
@@ -52,6 +51,7 @@ from typing import Any, NoReturn
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common.npy_log import NpyLog
 from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
@@ -112,88 +112,20 @@ TRUTH_DTYPE = np.dtype(
         ("answered", "?"),  # the command is a fresh FC answer for this step
     ]
 )
-_NPY_MAGIC = b"\x93NUMPY\x01\x00"  # format version 1.0
-_NPY_HEADER_BYTES = 512  # fixed, so the row count can be rewritten in place; 64-aligned
 
 
-def _npy_header(rows: int) -> bytes:
-    """The .npy v1.0 header of a 1-D ``TRUTH_DTYPE`` array of ``rows`` records."""
-    descr = np.lib.format.dtype_to_descr(TRUTH_DTYPE)
-    text = f"{{'descr': {descr!r}, 'fortran_order': False, 'shape': ({rows},), }}"
-    body_len = _NPY_HEADER_BYTES - len(_NPY_MAGIC) - 2  # 2: the uint16 header length
-    body = text.encode("latin1").ljust(body_len - 1) + b"\n"
-    return _NPY_MAGIC + struct.pack("<H", body_len) + body
-
-
-class TruthLog:
-    """Ground truth and applied command per step, as a ``.npy`` file (``np.load`` reads it).
-
-    Rows are buffered in memory and written when a second of simulated time has piled up
-    or ``flush_interval_s`` of wall time has passed, whichever comes first; each write
-    appends the rows *and then* rewrites the row count in the fixed-size header, so the
-    file on disk is a complete, valid array after every write. A crash (even SIGKILL)
-    loses at most the unwritten buffer: under a second. Trailing bytes of a write that was
-    cut short are beyond the header's count, so ``np.load`` ignores them, and the next
-    write overwrites them (rows go to their computed offset, not to the end of file).
-    """
+class TruthLog(NpyLog):
+    """Ground truth and applied command per step, as a ``.npy`` file (``np.load`` reads it);
+    valid after every write, so a crash loses under a second (:class:`NpyLog`)."""
 
     def __init__(self, path: str | Path, rows_per_flush: int, flush_interval_s: float = 0.5):
-        if rows_per_flush < 1:
-            raise ValueError(f"rows_per_flush: must be ≥ 1, got {rows_per_flush}")
-        self.path = Path(path)
-        self.rows_written = 0
-        self._buffer = np.zeros(rows_per_flush, dtype=TRUTH_DTYPE)
-        self._pending = 0
-        self._interval = flush_interval_s
-        self._last_flush = time.monotonic()
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._file.write(_npy_header(0))  # a valid, empty array from the first instant
-        self._file.flush()
+        super().__init__(path, TRUTH_DTYPE, rows_per_flush, flush_interval_s)
 
-    def append(self, t_us: int, x: np.ndarray, command: RotorCommand, answered: bool) -> None:
+    def append_step(self, t_us: int, x: np.ndarray, command: RotorCommand, answered: bool) -> None:
         """Log the step starting at ``t_us`` from state ``x`` = [q, q̇, ω] under ``command``."""
-        self._buffer[self._pending] = (
-            t_us, x[0:8], x[8:16], x[16:20], command.rotor_speeds, command.joint_torques,
-            answered,
-        )  # fmt: skip
-        self._pending += 1
-        if self._pending == len(self._buffer):
-            self.flush()
-        else:
-            self.flush_if_due()
-
-    def flush_if_due(self) -> None:
-        """Write the buffer if ``flush_interval_s`` of wall time passed since the last write."""
-        if self._pending and time.monotonic() - self._last_flush >= self._interval:
-            self.flush()
-
-    def flush(self) -> None:
-        """Write the buffered rows, then the new row count, and hand both to the OS."""
-        self._last_flush = time.monotonic()
-        if not self._pending or self._file.closed:
-            return
-        f = self._file
-        f.seek(_NPY_HEADER_BYTES + self.rows_written * TRUTH_DTYPE.itemsize)
-        f.write(self._buffer[: self._pending].tobytes())
-        f.seek(0)
-        f.write(_npy_header(self.rows_written + self._pending))
-        f.flush()  # to the OS: survives the death of this process
-        self.rows_written += self._pending
-        self._pending = 0
-
-    def close(self) -> None:
-        """Flush and close (idempotent)."""
-        if not self._file.closed:
-            try:
-                self.flush()
-            finally:
-                self._file.close()
-
-    def __enter__(self) -> TruthLog:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self.append(
+            (t_us, x[0:8], x[8:16], x[16:20], command.rotor_speeds, command.joint_torques, answered)
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -417,7 +349,7 @@ class PlantProcess:
             while events and events[0].t_us <= t_us:
                 plant.set_vehicle(plant.config.vehicle.with_payload(events.popleft().mass))
             if log is not None:
-                log.append(t_us, plant.state, command, answer is not None)
+                log.append_step(t_us, plant.state, command, answer is not None)
             samples = plant.step(command)
             stats.steps += 1
             k += 1
