@@ -27,7 +27,7 @@ import numpy as np
 
 from ams_common.typed_config import require
 from ams_common.vehicle import VehicleParams
-from ams_fc.commander import Commander, CommanderConfig
+from ams_fc.commander import Commander, CommanderConfig, FlightMode
 from ams_fc.control.adaptive import AdaptiveAttitudeController, AdaptivePositionController
 from ams_fc.control.baseline import (
     BaselineAttitudeController,
@@ -162,6 +162,25 @@ class Firmware:
         if initial is not None:
             self.estimator.reset(initial)
         self.scheduler.reset(now_us)
+
+    def start_in_flight(self, now_us: int) -> None:
+        """Arm and enter OFFBOARD now, as a ground script leaves a vehicle that is already
+        flying — for runs that start in the air (a scenario's initial hover).
+
+        Call after the estimator has been aligned (``reset(now_us, in_flight_alignment(…))``)
+        and has published its state at ``now_us`` (``advance_to(now_us)``), with the offboard
+        stream already flowing: the commander's own checks apply (an unhealthy estimate or no
+        stream raise ``RuntimeError`` with its reason). This instant's tasks then run again,
+        armed, so the first output already flies.
+        """
+        for ok, why in (
+            self.commander.arm(now_us),
+            self.commander.set_mode(FlightMode.OFFBOARD, now_us),
+        ):
+            if not ok:
+                raise RuntimeError(why)
+        self.scheduler.reset(now_us)
+        self.scheduler.run_due(now_us)
 
     # -- inputs ----------------------------------------------------------------------------
     def push(self, message: object, now_us: int | None = None) -> None:

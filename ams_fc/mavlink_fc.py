@@ -50,7 +50,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
-from ams_fc.estimation.config import InitialGuess
+from ams_fc.estimation.alignment import ground_alignment
 from ams_fc.firmware import Firmware, FirmwareConfig
 from ams_fc.gcs_protocol import (
     COMPONENT_ID,
@@ -70,7 +70,7 @@ from ams_fc.topics import (
     Measurement,
     PoseMeasurement,
 )
-from mavlink_bridge import frames, geodesy
+from mavlink_bridge import geodesy
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.tlog import TlogWriter
@@ -410,31 +410,6 @@ class PlantInput:
         return [dataclasses.replace(m, t_us=t_us) for m in queued]
 
 
-def _initial_guess(m: PoseMeasurement | GpsMeasurement, joints: np.ndarray | None) -> InitialGuess:
-    """Where the estimator starts: at the first aiding measurement, as PX4's EKF2 aligns.
-
-    A motion-capture pose gives position and attitude (a yaw far from the default 0 would
-    otherwise be gated away as an outlier); a GPS fix gives the position only.
-    """
-    joint_angles = (0.0, 0.0) if joints is None else (float(joints[0]), float(joints[1]))
-    if isinstance(m, PoseMeasurement):
-        euler = frames.euler_from_rotation(frames.rotation_from_quaternion(m.quaternion))
-        return InitialGuess(
-            position=tuple(float(v) for v in m.position),
-            euler=tuple(float(v) for v in euler),
-            joint_angles=joint_angles,
-            position_sigma=0.1,
-            attitude_sigma=(0.05, 0.05, 0.05),
-            joint_angle_sigma=0.05,
-        )
-    return InitialGuess(
-        position=tuple(float(v) for v in m.position),
-        joint_angles=joint_angles,
-        position_sigma=1.0,
-        joint_angle_sigma=0.05,
-    )
-
-
 # ---------------------------------------------------------------------------------------------
 # The process
 # ---------------------------------------------------------------------------------------------
@@ -620,7 +595,7 @@ class FcProcess:
             return
         self._seeded = True
         try:
-            guess = _initial_guess(m, self.input.joint_angles)
+            guess = ground_alignment(m, self.input.joint_angles)
         except ValueError:  # e.g. a pitch of ±90°: start from the default guess
             return
         self.fw.estimator.reset(guess)

@@ -31,13 +31,14 @@ from tqdm import tqdm
 
 from ams_common.typed_config import with_overrides
 from ams_common.vehicle import VehicleParams
-from ams_fc.commander import FlightMode
+from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.firmware import Firmware, FirmwareConfig
-from ams_fc.topics import TrajectorySetpoint
+from ams_fc.topics import EncoderMeasurement, PoseMeasurement, TrajectorySetpoint
 from sim_plant.commands import RotorCommand, WrenchCommand
 from sim_plant.config import PlantConfig
 from sim_plant.plant import Plant, PlantState
+from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
 from tools.metrics import ErrorLog, format_table, summary
 from tools.plots import write_figures
@@ -110,13 +111,9 @@ def run_inproc(
     q0[0:3] = scenario.initial_position()
     q0[6:8] = scenario.initial_joints(truth)
     samples = plant.reset(PlantState.hover(truth, position=q0[0:3], zeta=q0[6:8]))
-    firmware.reset(0, InitialGuess(  # rebuilt from the parameters set above
-        position=tuple(q0[0:3]), euler=(0.0, 0.0, 0.0), joint_angles=tuple(q0[6:8]),
-        position_sigma=0.01, velocity_sigma=0.01, attitude_sigma=(0.005, 0.005, 0.005),
-        joint_angle_sigma=0.005, joint_rate_sigma=0.01,
-    ))  # fmt: skip
-    state_source = PaperStateSource(config.sensors, np.random.default_rng(spec.seed + 1))
     profile = config.sensors
+    firmware.reset(0, _alignment(samples, profile))  # rebuilt from the parameters set above
+    state_source = PaperStateSource(config.sensors, np.random.default_rng(spec.seed + 1))
 
     duration = spec.duration if spec.duration is not None else scenario.duration
     dt_us = config.sim.dt_us
@@ -139,7 +136,7 @@ def run_inproc(
             firmware.push(measurement(s, profile))
         if t_us == 0:
             firmware.advance_to(0)  # the estimator publishes its first state
-            _arm_offboard(firmware)
+            firmware.start_in_flight(0)
         firmware.advance_to(t_us)
         if scenario.payload_mass and t_us == round(scenario.payload_time * 1e6):
             plant.set_vehicle(truth.with_payload(scenario.payload_mass))
@@ -173,14 +170,13 @@ def run_inproc(
     return metrics, log
 
 
-def _arm_offboard(firmware: Firmware) -> None:
-    for ok, why in (
-        firmware.commander.arm(0),
-        firmware.commander.set_mode(FlightMode.OFFBOARD, 0),
-    ):
-        if not ok:
-            raise RuntimeError(why)
-    firmware.scheduler.reset(0)  # run the t = 0 tasks again, now armed
+def _alignment(samples: list, profile: SensorProfile) -> InitialGuess:
+    """The in-flight prior from the t = 0 pose and encoders, as ``ams-fc --in-flight``."""
+    first = {type(m): m for m in reversed([measurement(s, profile) for s in samples])}
+    pose, encoders = first.get(PoseMeasurement), first.get(EncoderMeasurement)
+    if pose is None or encoders is None:
+        raise ValueError("sensors: an in-flight start needs motion capture and joint encoders")
+    return in_flight_alignment(pose, encoders.angles)
 
 
 def _command(firmware: Firmware, paper: bool) -> RotorCommand | WrenchCommand:
