@@ -173,12 +173,13 @@ class Firmware:
         stream raise ``RuntimeError`` with its reason). This instant's tasks then run again,
         armed, so the first output already flies.
         """
-        for ok, why in (
-            self.commander.arm(now_us),
-            self.commander.set_mode(FlightMode.OFFBOARD, now_us),
-        ):
+        ok, why = self.commander.arm(now_us)
+        if ok:
+            ok, why = self.commander.set_mode(FlightMode.OFFBOARD, now_us)
             if not ok:
-                raise RuntimeError(why)
+                self.commander.disarm(force=True)  # all or nothing
+        if not ok:
+            raise RuntimeError(why)
         self.scheduler.reset(now_us)
         self.scheduler.run_due(now_us)
 

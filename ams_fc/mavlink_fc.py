@@ -50,8 +50,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
-from ams_fc.estimation.alignment import ground_alignment
+from ams_fc.estimation.alignment import ground_alignment, in_flight_alignment
 from ams_fc.firmware import Firmware, FirmwareConfig
+from ams_fc.flight_log import AttitudeSetpointLog
 from ams_fc.gcs_protocol import (
     COMPONENT_ID,
     PX4_SITL_HOME,
@@ -122,6 +123,8 @@ class Options:
     tlog: Path = Path("ams_fc.tlog")
     tlog_plant: bool = False
     stats: Path | None = None
+    in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
+    setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -244,6 +247,19 @@ def parse_args(argv: list[str] | None = None) -> Options:
         metavar="FILE",
         help="JSON counters (rejections, commands, links), rewritten every second and at exit",
     )
+    p.add_argument(
+        "--in-flight",
+        action="store_true",
+        help="the run starts in the air (a scenario's initial hover, plant --start hover): "
+        "align the estimator on the first pose and encoders, then arm in OFFBOARD as soon as "
+        "an offboard setpoint stream flows; the first answer to the plant waits for that",
+    )
+    p.add_argument(
+        "--setpoint-log",
+        type=Path,
+        metavar="FILE",
+        help="every attitude setpoint of the outer loop (.npy; what scoring compares φ, θ to)",
+    )
     a = p.parse_args(argv)
     return Options(
         plant_port=a.plant_port,
@@ -257,6 +273,8 @@ def parse_args(argv: list[str] | None = None) -> Options:
         tlog=a.tlog,
         tlog_plant=a.tlog_plant,
         stats=a.stats,
+        in_flight=a.in_flight,
+        setpoint_log=a.setpoint_log,
     )
 
 
@@ -427,6 +445,16 @@ class FcProcess:
             self.tlog = TlogWriter(options.tlog, system_id=SYSTEM_ID, component_id=COMPONENT_ID)
         except OSError as err:
             raise ValueError(f"--tlog {options.tlog}: {err.strerror or err}") from None
+        self.setpoint_log: AttitudeSetpointLog | None = None
+        if options.setpoint_log is not None:
+            try:
+                self.setpoint_log = AttitudeSetpointLog(options.setpoint_log)
+            except OSError as err:
+                self.tlog.close()
+                raise ValueError(
+                    f"--setpoint-log {options.setpoint_log}: {err.strerror or err}"
+                ) from None
+        self._logged_generation = firmware.topics.attitude_setpoint.generation
         self._endpoints: list[UdpEndpoint] = []
         try:
             self.plant = self._bind(options.plant_port, None, "first", options.tlog_plant)
@@ -450,6 +478,11 @@ class FcProcess:
         self._applied_generation = firmware.params.generation
         self._last_sensor_wall = -math.inf
         self._stop = False
+        # --in-flight: the start is still to come; while it waits for the offboard stream
+        # the answer to the plant's HIL_SENSOR of this time is held (the plant waits).
+        self._in_flight_pending = options.in_flight
+        self._held_us: int | None = None
+        self._in_flight_refusal = ""
         try:  # an unwritable stats path is bad input: say so now, not at exit
             self.write_stats()
         except OSError as err:
@@ -492,9 +525,13 @@ class FcProcess:
                         for msg in link.endpoint.recv():
                             self.protocol.handle(link, msg)
                 self.protocol.service()
+                if self._held_us is not None:
+                    self._try_in_flight_start()
                 now = time.monotonic()
-                if now - self._last_sensor_wall > _IDLE_AFTER_S and now >= next_idle:
-                    # No plant (yet): keep the ground links alive on the wall clock.
+                idle = now - self._last_sensor_wall > _IDLE_AFTER_S or self._held_us is not None
+                if idle and now >= next_idle:
+                    # No plant (yet), or the clock held for the in-flight start: keep the
+                    # ground links alive on the wall clock.
                     self.protocol.send_heartbeat()
                     self.protocol.send_sys_status()
                     next_idle = now + 1.0
@@ -517,6 +554,8 @@ class FcProcess:
         for ep in self._endpoints:
             ep.close()
         self.tlog.close()
+        if self.setpoint_log is not None:
+            self.setpoint_log.close()
 
     def _banner(self) -> str:
         links = ", ".join(
@@ -558,7 +597,8 @@ class FcProcess:
                 self.input.ignored["HIL_SENSOR(repeated time)"] += 1
             else:
                 self.input.rejections.add("HIL_SENSOR.time_usec", "not_increasing")
-            self._reply(t_us)
+            if self._held_us is None:
+                self._reply(t_us)
             return
         elif fw.params.generation != self._applied_generation and not fw.commander.armed:
             self._restart(t_us, "Parameters applied (firmware rebuilt while disarmed)")
@@ -576,8 +616,42 @@ class FcProcess:
                 traceback.print_exc()
             self.protocol.statustext(f"Firmware task error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
         self.steps += 1
+        self._log_setpoint()
+        if self._in_flight_pending:
+            self._held_us = t_us
+            self._try_in_flight_start()
+        else:
+            self._reply(t_us)
+        self.protocol.flush_events()
+
+    def _try_in_flight_start(self) -> None:
+        """--in-flight: arm in OFFBOARD at the held time once the commander accepts; then
+        answer the plant. Until then the reason is announced once (and in ``--stats``)."""
+        t_us = self._held_us
+        assert t_us is not None
+        try:
+            self.fw.start_in_flight(t_us)
+        except RuntimeError as err:
+            if str(err) != self._in_flight_refusal:
+                self._in_flight_refusal = str(err)
+                self.protocol.statustext(
+                    f"In-flight start waiting: {err}", mavlink.MAV_SEVERITY_INFO
+                )
+                self.protocol.flush_events()
+            return
+        self._in_flight_pending = False
+        self._held_us = None
+        self._log_setpoint()
         self._reply(t_us)
         self.protocol.flush_events()
+
+    def _log_setpoint(self) -> None:
+        topic = self.fw.topics.attitude_setpoint
+        if self.setpoint_log is None or not topic.updated_since(self._logged_generation):
+            return
+        self._logged_generation = topic.generation
+        with contextlib.suppress(OSError):  # a full disk must not stop the flight
+            self.setpoint_log.log(topic.latest)
 
     def _restart(self, t_us: int, announcement: str | None) -> None:
         """(Re)build the firmware from its parameters with the clock at ``t_us``."""
@@ -593,9 +667,15 @@ class FcProcess:
     def _seed(self, m: PoseMeasurement | GpsMeasurement) -> None:
         if self._seeded or self.fw.commander.armed:
             return
+        joints = self.input.joint_angles
+        if self._in_flight_pending and (not isinstance(m, PoseMeasurement) or joints is None):
+            return  # in flight the prior is the pose and the encoders, nothing less
         self._seeded = True
         try:
-            guess = ground_alignment(m, self.input.joint_angles)
+            if self._in_flight_pending:
+                guess = in_flight_alignment(m, joints)
+            else:
+                guess = ground_alignment(m, joints)
         except ValueError:  # e.g. a pitch of ±90°: start from the default guess
             return
         self.fw.estimator.reset(guess)

@@ -204,16 +204,40 @@ class OffboardClient:
         self.conn.close()
 
 
-def fly(client: OffboardClient, duration: float, land: bool, land_timeout: float) -> Summary:
-    """The whole flight: connect, pre-stream, arm, OFFBOARD, scenario, land, disarm."""
+def fly(
+    client: OffboardClient,
+    duration: float,
+    land: bool,
+    land_timeout: float,
+    in_flight: bool = False,
+) -> Summary:
+    """The whole flight: connect, pre-stream, arm, OFFBOARD (or, ``in_flight``, join a
+    vehicle that starts in the air), scenario, land, disarm."""
     c = client
     c.log("waiting for the vehicle's heartbeat …")
     hb = c.wait("the vehicle's HEARTBEAT", lambda: c.heartbeat, c.timeout)
     c.target = (hb.get_srcSystem(), hb.get_srcComponent())
     c.log(f"vehicle {c.target[0]}/{c.target[1]} ({mavutil.mode_string_v10(hb)})")
+    if in_flight:
+        _join_in_flight(c)
+    else:
+        _arm_and_switch(c)
+    c.log(f"OFFBOARD at vehicle time {c.t_start_ms / 1000:.3f} s; flying {duration:g} s")
+    _fly_scenario(c, duration)
+    c.summary.flown_s = c.scenario_time(c.time_ms or 0)
+    c.summary.vehicle_end_ms = c.time_ms
+    c.log(f"scenario done ({c.summary.flown_s:.3f} s)")
+    if not land:
+        c.streaming = False
+        return c.summary
+    _land_and_disarm(c, land_timeout)
+    return c.summary
+
+
+def _arm_and_switch(c: OffboardClient) -> None:
+    """PX4's offboard entry: stream first, then arm, then switch."""
     c.wait("the vehicle's clock (ATTITUDE / LOCAL_POSITION_NED)", lambda: c.time_ms, c.timeout)
     c.wait("the pre-arm check (SYS_STATUS)", lambda: c.prearm_ok, c.timeout)
-
     c.streaming = True
     first_ms = c.time_ms
     assert first_ms is not None
@@ -233,9 +257,26 @@ def fly(client: OffboardClient, duration: float, land: bool, land_timeout: float
         0,
     )
     c.t_start_ms = c.time_ms
-    c.log(f"OFFBOARD accepted at vehicle time {c.t_start_ms / 1000:.3f} s; flying {duration:g} s")
 
-    # The scenario, on the vehicle's clock; the wall clock only bounds a stalled vehicle.
+
+def _join_in_flight(c: OffboardClient) -> None:
+    """A vehicle started in the air (``ams-fc --in-flight``) holds its clock at 0 until the
+    stream flows: stream the t = 0 setpoint on the wall clock until it is armed in OFFBOARD.
+    Scenario time is then vehicle time."""
+    c.t_start_ms = 0
+    c.summary.vehicle_start_ms = 0
+    deadline = time.monotonic() + c.timeout
+    while not (c.armed() and c.main_mode() == PX4_MAIN_OFFBOARD):
+        if time.monotonic() >= deadline:
+            raise GroundError(f"timed out after {c.timeout:g} s waiting for the in-flight start")
+        c.send_setpoint(0, 0.0)
+        c.pump(c.period_ms * 1e-3)
+    c.streaming = True
+    c.wait("the vehicle's clock", lambda: c.time_ms is not None, c.timeout)
+
+
+def _fly_scenario(c: OffboardClient, duration: float) -> None:
+    """The scenario, on the vehicle's clock; the wall clock only bounds a stalled vehicle."""
     last_ms, last_change = c.time_ms, time.monotonic()
     while c.time_ms is not None and c.scenario_time(c.time_ms) < duration:
         c.pump(0.05)
@@ -247,13 +288,9 @@ def fly(client: OffboardClient, duration: float, land: bool, land_timeout: float
         if fresh and (c.main_mode() != PX4_MAIN_OFFBOARD or not c.armed()):
             mode = mavutil.mode_string_v10(c.heartbeat)
             raise GroundError(f"the vehicle left OFFBOARD (mode {mode}, armed {c.armed()})")
-    c.summary.flown_s = c.scenario_time(c.time_ms or 0)
-    c.summary.vehicle_end_ms = c.time_ms
-    c.log(f"scenario done ({c.summary.flown_s:.3f} s)")
-    if not land:
-        c.streaming = False
-        return c.summary
 
+
+def _land_and_disarm(c: OffboardClient, land_timeout: float) -> None:
     c.landed_state = None  # only a report sent after the command counts
     c.expect_accepted("landing", mavlink.MAV_CMD_NAV_LAND)
     c.streaming = False
@@ -267,7 +304,6 @@ def fly(client: OffboardClient, duration: float, land: bool, land_timeout: float
     if c.armed():  # the commander may already have disarmed after touchdown
         c.expect_accepted("disarming", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
     c.log("disarmed")
-    return c.summary
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -283,6 +319,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=None, help="scenario s to fly (default: all of it)"
     )
     p.add_argument("--no-land", action="store_true", help="stop streaming at the end, no land")
+    p.add_argument(
+        "--in-flight",
+        action="store_true",
+        help="the vehicle starts in the air (ams-fc --in-flight): stream, wait until it is "
+        "armed in OFFBOARD, fly from vehicle time 0 (no arming, no switch)",
+    )
     return p
 
 
@@ -309,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         client = OffboardClient(
             args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log
         )
-        s = fly(client, duration, land=not args.no_land, land_timeout=args.land_timeout)
+        s = fly(client, duration, not args.no_land, args.land_timeout, args.in_flight)
     except GroundError as exc:
         print(f"ams-ground: error: {exc}", file=sys.stderr, flush=True)
         return 1

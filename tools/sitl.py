@@ -1,13 +1,18 @@
 """`ams-sitl`: fly a scenario — plant, firmware and ground script — and score it.
 
-    ams-sitl SCENARIO [--mode inproc] [--fidelity paper|firmware[,…]] [--mass-error D[,…]]
-             [--seed N] [--controller adaptive|baseline] [--duration S] [--out DIR]
+    ams-sitl SCENARIO [--mode mavlink|inproc] [--fidelity paper|firmware[,…]]
+             [--mass-error D[,…]] [--seed N] [--controller adaptive|baseline]
+             [--duration S] [--out DIR]
 
 SCENARIO is a name from tools/scenarios (I, II, …), a TOML path, or ``all`` (I and II).
 Several fidelities and mass errors may be given comma-separated; every combination is
 flown. Each run writes DIR/<run>/metrics.json (scenarios.md schema plus extras), figures
 (positions, angles, end effector) and the time series (series.npz); the table beside the
 paper's is printed.
+
+``--mode mavlink`` (default) runs ``ams-plant``, ``ams-fc`` and ``ams-ground`` as three
+processes over UDP in lockstep (:mod:`tools.sitl_mavlink`); the run directory also holds
+their logs (truth, setpoints, .tlog). The `paper` fidelity always runs in process.
 
 In process, one loop drives all three parties at the plant's 1 kHz step:
 ground setpoints (50 Hz offboard stream) → firmware tasks due now → actuator command
@@ -23,26 +28,25 @@ import json
 import sys
 import time
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from ams_common.typed_config import with_overrides
 from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.firmware import Firmware, FirmwareConfig
 from ams_fc.topics import EncoderMeasurement, PoseMeasurement, TrajectorySetpoint
 from sim_plant.commands import RotorCommand, WrenchCommand
-from sim_plant.config import PlantConfig
 from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
-from tools.metrics import ErrorLog, format_table, summary
+from tools.metrics import ErrorLog, format_table
 from tools.plots import write_figures
+from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, Scenario, load_scenario, scenario_names
+from tools.sitl_mavlink import run_mavlink
 
 __all__ = ["RunSpec", "main", "run_inproc", "setpoint"]
 
@@ -56,21 +60,6 @@ def load_param_file(firmware: Firmware, path: Path) -> None:
         firmware.params.set(name, value)
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    scenario: str
-    fidelity: str = "firmware"  # "paper" | "firmware"
-    mass_error: float = -0.2
-    seed: int = 0
-    controller: str = "adaptive"
-    duration: float | None = None  # default: the scenario's
-
-    @property
-    def label(self) -> str:
-        d = f"d{self.mass_error:+.2f}"
-        return f"{self.scenario}_{self.fidelity}_{self.controller}_{d}_s{self.seed}"
-
-
 def setpoint(scenario: Scenario, t: float, vehicle: VehicleParams, t_us: int) -> TrajectorySetpoint:
     """The offboard setpoint the ground script sends at scenario time t."""
     r = scenario.reference(t, vehicle)
@@ -79,11 +68,6 @@ def setpoint(scenario: Scenario, t: float, vehicle: VehicleParams, t_us: int) ->
         yaw=r.yaw, joint_angles=r.joints, joint_rates=r.joint_rates,
         joint_accelerations=r.joint_accelerations,
     )  # fmt: skip
-
-
-def plant_config(scenario: Scenario, seed: int) -> PlantConfig:
-    config = dataclasses.replace(PlantConfig(), disturbance=scenario.disturbance)
-    return with_overrides(config, {"sim.seed": seed})
 
 
 def run_inproc(
@@ -151,22 +135,11 @@ def run_inproc(
         )
     wall = time.perf_counter() - wall
 
-    metrics = {
-        "scenario": scenario.name,
-        "fidelity": spec.fidelity,
-        "mass_error": spec.mass_error,
-        "seed": spec.seed,
-        **log.metrics(),
-        "sim_time_s": duration,
-        "wall_time_s": wall,
-        "real_time_factor": duration / wall,
-        "controller": spec.controller,
+    metrics = run_metrics(spec, scenario, log, duration, wall, {
         "mode": "inproc",
-        "paper_table": dataclasses.asdict(scenario.paper) if scenario.paper else None,
-        "at_or_below_paper": summary(log.metrics(), scenario.paper),
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
         "estimates": _estimates(firmware),
-    }
+    })  # fmt: skip
     return metrics, log
 
 
@@ -209,7 +182,14 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "scenario", help=f"scenario name ({', '.join(scenario_names())}), a TOML path, or 'all'"
     )
-    p.add_argument("--mode", choices=["inproc"], default="inproc")
+    p.add_argument(
+        "--mode",
+        choices=["mavlink", "inproc"],
+        default="mavlink",
+        help="mavlink (default): ams-plant, ams-fc and ams-ground as three processes over "
+        "UDP in lockstep; inproc: one process. The paper fidelity always runs in process "
+        "(its generalized forces travel in no actuator message)",
+    )
     p.add_argument(
         "--fidelity", help="paper, firmware, or both: paper,firmware (default firmware; all: both)"
     )
@@ -275,21 +255,25 @@ def main(argv: list[str] | None = None) -> int:
         for fidelity in args.fidelities:
             for delta in args.mass_errors:
                 spec = RunSpec(name, fidelity, delta, args.seed, args.controller, args.duration)
+                out = out_root / spec.label
+                out.mkdir(parents=True, exist_ok=True)
+                progress = sys.stderr.isatty()
                 try:
-                    metrics, log = run_inproc(spec, progress=sys.stderr.isatty())
+                    if args.mode == "mavlink" and fidelity == "firmware":
+                        metrics, log = run_mavlink(spec, out, progress)
+                    else:
+                        metrics, log = run_inproc(spec, progress=progress)
                 except (RuntimeError, ValueError, FloatingPointError) as err:
                     print(f"ams-sitl: {spec.label}: {err}", file=sys.stderr)
                     failed += 1
                     continue
-                out = out_root / spec.label
-                out.mkdir(parents=True, exist_ok=True)
                 (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
                 np.savez_compressed(out / "series.npz", series=log.time_series())
                 if not args.no_figures:
                     write_figures(log.time_series(), log.vehicle, out, spec.label)
                 paper = load_scenario(name).paper
                 title = (
-                    f"scenario {name}, {fidelity} fidelity, {args.controller}, "
+                    f"scenario {name}, {fidelity} fidelity, {metrics['mode']}, {args.controller}, "
                     f"δ = {delta:+.1f}, seed {args.seed} — "
                     f"real-time factor {metrics['real_time_factor']:.1f}×"
                 )

@@ -1,0 +1,248 @@
+"""`ams-sitl --mode mavlink`: the scenario flown by three processes over MAVLink/UDP.
+
+    ams-plant  ──HIL_SENSOR, ATT_POS_MOCAP, ARM_ENC──▶  ams-fc  ◀──setpoints──  ams-ground
+               ◀──────HIL_ACTUATOR_CONTROLS─────────          ──telemetry──▶
+
+The runner writes the plant's configuration (the scenario's disturbance, the seed), picks
+free loopback ports, starts the flight controller, the ground script and the plant — in
+that order, so that each finds its peer — and waits for the plant to finish the scenario's
+duration in lockstep. The run starts as the in-process one does: hovering at the first
+reference (``ams-plant --start hover``), the estimator aligned on the t = 0 pose and the
+vehicle armed in OFFBOARD once the ground's stream flows (``ams-fc --in-flight``,
+``ams-ground --in-flight``).
+
+Scoring reads the two logs the processes write as they fly: the plant's ground truth of
+every step (``truth.npy``) and the outer loop's attitude setpoints (``setpoints.npy``, for the
+φ, θ cells) — the same errors as in process, sampled at the same instants. The run
+directory keeps everything: both logs, the FC's telemetry log (``ams_fc.tlog``), its
+counters (``fc_stats.json``) and each process's output (``*.log``).
+
+Every child is killed on failure, time-out or Ctrl-C; a failure names the process and the
+last line it printed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ams_fc.flight_log import attitude_setpoints
+from sim_plant.config import dump_config
+from tools.metrics import ErrorLog
+from tools.run_spec import RunSpec, plant_config, run_metrics
+from tools.scenario import load_scenario
+
+__all__ = ["run_mavlink"]
+
+_START_TIMEOUT_S = 60.0  # wall seconds for the processes to find each other
+_STALL_TIMEOUT_S = 30.0  # wall seconds without simulated progress
+_POLL_S = 0.2
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    """n distinct free UDP ports on 127.0.0.1 (held open together so they differ)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _csv(values: np.ndarray) -> str:
+    return ",".join(repr(float(v)) for v in values)  # repr: the exact float, no rounding
+
+
+class _Children:
+    """The three processes: started with their output in the run directory, all killed
+    when the run ends, however it ends."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._files: list = []
+
+    def start(self, name: str, module: str, args: list[str]) -> None:
+        log = open(self.out / f"{name}.log", "w", encoding="utf-8")  # noqa: SIM115
+        self._files.append(log)
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+
+    def wait_for_line(self, name: str, text: str, timeout: float) -> None:
+        """Until the child has printed ``text`` (it is listening); RuntimeError if it
+        exits or ``timeout`` wall seconds pass."""
+        deadline = time.monotonic() + timeout
+        path = self.out / f"{name}.log"
+        while text not in path.read_text(encoding="utf-8", errors="replace"):
+            why = self.failed()
+            if why is not None:
+                raise RuntimeError(why)
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{name} not ready after {timeout:g} s: {self.last_line(name)}")
+            time.sleep(0.05)
+
+    def failed(self) -> str | None:
+        """The first child that exited with an error, named with its last output line."""
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code not in (None, 0):
+                return f"{name} exited with status {code}: {self.last_line(name)}"
+        return None
+
+    def last_line(self, name: str) -> str:
+        lines = (self.out / f"{name}.log").read_text(encoding="utf-8", errors="replace")
+        lines = [ln for ln in lines.splitlines() if ln.strip()]
+        return lines[-1] if lines else "(no output)"
+
+    def stop(self, name: str, timeout: float = 10.0) -> None:
+        """SIGTERM (the processes flush their logs on it), then SIGKILL."""
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    def close(self) -> None:
+        for name in self.procs:
+            self.stop(name, timeout=5.0)
+        for f in self._files:
+            f.close()
+
+
+def _rows(path: Path) -> int:
+    """Rows in a growing .npy log (its header is rewritten after every flush)."""
+    with contextlib.suppress(OSError, ValueError):
+        return len(np.load(path, mmap_mode="r"))
+    return 0
+
+
+def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict, ErrorLog]:
+    """Fly one run as three processes; returns (metrics.json content, the error log)."""
+    if spec.fidelity != "firmware":
+        raise ValueError(
+            "--mode mavlink: only the firmware fidelity (the paper fidelity applies the "
+            "generalized forces directly, which no actuator message carries); use --mode inproc"
+        )
+    scenario = load_scenario(spec.scenario)
+    config = plant_config(scenario, spec.seed)
+    truth = config.vehicle
+    duration = spec.duration if spec.duration is not None else scenario.duration
+    dt_us = config.sim.dt_us
+    end_us = round(duration * 1e6)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plant.toml").write_text(dump_config(config), encoding="utf-8")
+    truth_path, setpoint_path = out / "truth.npy", out / "setpoints.npy"
+    plant_port, ground_port, ground_local, gcs_local = _free_udp_ports(4)
+
+    children = _Children(out)
+    wall = time.perf_counter()
+    try:
+        children.start("fc", "ams_fc.mavlink_fc", [
+            "--bind", "127.0.0.1", "--plant-port", str(plant_port),
+            "--gcs", f"127.0.0.1:{ground_port}@{ground_local}",
+            "--gcs", f"127.0.0.1:14550@{gcs_local}",  # a QGroundControl may watch
+            "--mass-error", repr(spec.mass_error), "--controller", spec.controller,
+            "--in-flight", "--setpoint-log", str(setpoint_path),
+            "--tlog", str(out / "ams_fc.tlog"), "--stats", str(out / "fc_stats.json"),
+        ])  # fmt: skip
+        children.wait_for_line("fc", "ams-fc: plant on udp", _START_TIMEOUT_S)
+        children.start("ground", "tools.ground", [
+            "--connect", f"udpin:127.0.0.1:{ground_port}", "--scenario", spec.scenario,
+            "--in-flight", "--no-land", "--duration", repr(duration),
+            "--timeout", repr(_START_TIMEOUT_S),
+        ])  # fmt: skip
+        plant_args = [
+            "--fc", f"127.0.0.1:{plant_port}", "--config", str(out / "plant.toml"),
+            "--start", "hover", "--position", _csv(scenario.initial_position()),
+            "--zeta-rad", _csv(scenario.initial_joints(truth)),
+            # one step more than the scored duration: the state *at* the end is scored too
+            "--duration", repr((end_us + dt_us) * 1e-6),
+            "--wait-for-fc", "--truth-log", str(truth_path),
+        ]  # fmt: skip
+        if scenario.payload_mass:
+            plant_args += ["--payload-mass", repr(scenario.payload_mass),
+                           "--payload-time", repr(scenario.payload_time)]  # fmt: skip
+        children.wait_for_line("ground", "waiting for the vehicle", _START_TIMEOUT_S)
+        children.start("plant", "sim_plant.process", plant_args)
+        _wait_for_plant(children, truth_path, end_us // dt_us + 1, spec.label, progress)
+        wall = time.perf_counter() - wall
+        children.stop("ground")
+        children.stop("fc")  # SIGTERM: the FC closes its logs
+    finally:
+        children.close()
+
+    log = _score(scenario, truth, np.load(truth_path), np.load(setpoint_path), end_us)
+    stats = json.loads((out / "fc_stats.json").read_text(encoding="utf-8"))
+    extra = {
+        "mode": "mavlink",
+        "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
+        "links": {"plant": stats["plant"], "ground": stats["ground"]},
+    }
+    return run_metrics(spec, scenario, log, duration, wall, extra), log
+
+
+def _wait_for_plant(
+    children: _Children, truth_path: Path, steps: int, label: str, progress: bool
+) -> None:
+    """Until the plant has stepped the whole run; RuntimeError on a failure or a stall."""
+    bar = tqdm(total=steps, disable=not progress, desc=label, unit="ms", mininterval=0.5)
+    done, last_change = 0, time.monotonic()
+    limit = _START_TIMEOUT_S
+    with bar:
+        while True:
+            why = children.failed()
+            if why is not None:
+                raise RuntimeError(why)
+            rows = _rows(truth_path)
+            if rows != done:
+                bar.update(rows - done)
+                done, last_change, limit = rows, time.monotonic(), _STALL_TIMEOUT_S
+            if children.procs["plant"].poll() == 0:
+                break
+            if time.monotonic() - last_change > limit:
+                raise RuntimeError(
+                    f"no simulated progress for {limit:g} s (plant: {children.last_line('plant')}"
+                    f"; fc: {children.last_line('fc')}; ground: {children.last_line('ground')})"
+                )
+            time.sleep(_POLL_S)
+    rows = _rows(truth_path)
+    if rows < steps:
+        raise RuntimeError(f"plant stopped after {rows} of {steps} steps")
+
+
+def _score(scenario, vehicle, truth: np.ndarray, setpoint_rows: np.ndarray, end_us: int):
+    """The in-process runner's errors from the logs: the state after each step, against
+    the reference then and the attitude command the firmware held over that step."""
+    log = ErrorLog(vehicle)
+    commands = attitude_setpoints(setpoint_rows)
+    times = np.array([c.t_us for c in commands], dtype=np.int64)
+    t_steps = truth["t_us"]
+    for k in range(1, len(truth)):
+        t_us = int(t_steps[k])
+        if t_us > end_us:
+            break
+        # The command the firmware held over the step [t_{k-1}, t_k): published by t_{k-1}.
+        j = int(np.searchsorted(times, t_steps[k - 1], side="right")) - 1
+        euler_cmd = commands[j].euler_at(t_us)[0] if j >= 0 else np.zeros(3)
+        t = t_us * 1e-6
+        log.add(
+            t, truth["q"][k], scenario.reference(t, vehicle), euler_cmd, t >= scenario.score_start
+        )
+    return log
