@@ -247,6 +247,14 @@ def summary_table(results: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # the children are already stopped (run_mavlink's finally)
+        print("ams-sitl: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parse(argv)
     out_root = Path(args.out)
     failed = 0

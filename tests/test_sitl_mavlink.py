@@ -1,0 +1,94 @@
+"""`ams-sitl --mode mavlink`: the three real processes over UDP on 127.0.0.1 reproduce the
+in-process flight (architecture.md: "the same seed gives the same flight in-process and
+over UDP").
+
+How exactly (docs/fc_process.md): not bit for bit. The wire carries float32 (HIL_SENSOR,
+ATT_POS_MOCAP, ARM_ENC, SET_POSITION_TARGET_LOCAL_NED), and an offboard setpoint reaches
+the FC after the tick of the vehicle time it was sent for (PX4 applies setpoints when they
+arrive). Measured over 8 s of scenario I: the trajectories differ by < 1 mm and < 0.7°.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from tools.run_spec import RunSpec
+from tools.sitl import run_inproc
+from tools.sitl_mavlink import run_mavlink
+
+DURATION = 6.0  # s: the climb (0–5 s) and the first second of the circle (scored)
+
+
+@pytest.fixture(scope="module")
+def both_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple:
+    spec = RunSpec("I", duration=DURATION)
+    out = tmp_path_factory.mktemp("mavlink")
+    inproc = run_inproc(spec)
+    over_udp = run_mavlink(spec, out)
+    return inproc, over_udp, out
+
+
+def test_the_flight_over_udp_is_the_in_process_flight(both_runs: tuple) -> None:
+    (m_in, log_in), (m_udp, log_udp), _ = both_runs
+    a, b = log_in.time_series(), log_udp.time_series()
+    assert a.shape == b.shape == (round(DURATION * 1000), 19)
+    np.testing.assert_array_equal(a[:, 0], b[:, 0])  # the same instants, every step
+    np.testing.assert_array_equal(a[:, 9:17], b[:, 9:17])  # the same reference
+    dq = np.abs(a[:, 1:9] - b[:, 1:9]).max(axis=0)
+    assert dq[0:3].max() < 2e-3, f"position differs by {dq[0:3]} m"
+    assert np.rad2deg(dq[3:8]).max() < 1.5, f"angles differ by {np.rad2deg(dq[3:8])} deg"
+    for cell in ("X", "Y", "Z", "Xe", "Ye", "Ze"):
+        assert m_udp["rms"][cell] == pytest.approx(m_in["rms"][cell], rel=0.15), cell
+
+
+def test_same_metrics_schema_and_logs(both_runs: tuple) -> None:
+    (m_in, _), (m_udp, _), out = both_runs
+    assert m_udp["mode"] == "mavlink" and m_in["mode"] == "inproc"
+    schema = {"scenario", "fidelity", "mass_error", "seed", "rms", "max", "sim_time_s",
+              "wall_time_s", "real_time_factor"}  # fmt: skip
+    assert schema <= m_udp.keys()
+    assert m_udp["rms"].keys() == m_in["rms"].keys() == m_udp["max"].keys()
+    assert m_udp["real_time_factor"] > 0
+    # The FC's telemetry log reads back with pymavlink; the plant's truth covers the run.
+    tlog = mavutil.mavlink_connection(str(out / "ams_fc.tlog"))
+    kinds = set()
+    while (msg := tlog.recv_match()) is not None:
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds
+    truth = np.load(out / "truth.npy")
+    assert truth["t_us"][-1] >= DURATION * 1e6 and truth["answered"][1:].all()
+    assert m_udp["links"]["plant"]["rejected"] == {}
+
+
+def test_paper_fidelity_is_refused_over_mavlink(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="only the firmware fidelity"):
+        run_mavlink(RunSpec("I", fidelity="paper"), tmp_path)
+
+
+def test_ctrl_c_stops_every_child(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.sitl", "I", "--no-figures", "--out", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    truth = tmp_path / "I_firmware_adaptive_d-0.20_s0" / "truth.npy"
+    deadline = time.monotonic() + 120
+    while not (truth.exists() and truth.stat().st_size > 4096):  # flying
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    children = subprocess.run(
+        ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
+    ).stdout.split()
+    assert len(children) == 3
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err
+    for pid in children:
+        assert subprocess.run(["kill", "-0", pid], capture_output=True).returncode != 0
