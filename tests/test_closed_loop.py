@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
+from tools.run_spec import RunSpec
 from tools.scenario import CELLS
-from tools.sitl import RunSpec, main, run_inproc
+from tools.sitl import main, run_inproc
 
 
 def test_metrics_schema_and_a_short_paper_flight(tmp_path):
@@ -68,3 +70,44 @@ def test_adaptive_estimates_stay_bounded_over_300_s_with_disturbance_and_noise()
     assert np.all(np.abs(np.array(est["mrac_D_hat"]) - [0.0, 0.0, 2.4 * 9.81]) <= 20.0 + 1e-9)
     series = log.time_series()
     assert np.abs(series[:, 1:4] - series[:, 9:12]).max() < 1.0  # never flew away
+
+
+def test_take_off_from_the_ground_and_hover_with_the_arm_hanging():
+    """Firmware fidelity from a landed start, no disturbance: arm, OFFBOARD, climb to 2 m and
+    hover 12 s with ζ_d = 0 — the arm's joint loops must stay quiet on the filtered 12-bit
+    encoders (with the earlier joint gains this went into a limit cycle and lost the arm)."""
+    from ams_common.typed_config import with_overrides
+    from ams_fc.commander import FlightMode
+    from ams_fc.estimation.alignment import ground_alignment
+    from ams_fc.firmware import Firmware
+    from ams_fc.topics import EncoderMeasurement, PoseMeasurement, TrajectorySetpoint
+    from sim_plant.commands import RotorCommand
+    from sim_plant.config import PlantConfig
+    from sim_plant.plant import Plant, PlantState
+    from tools.drivers import measurement
+
+    config = with_overrides(PlantConfig(), {"disturbance.enabled": False})
+    plant, fw = Plant(config), Firmware(config.vehicle)
+    samples = plant.reset(PlantState.landed(config))
+    first = {type(m): m for m in (measurement(s, config.sensors) for s in samples)}
+    fw.reset(0, ground_alignment(first[PoseMeasurement], first[EncoderMeasurement].angles))
+    zero = np.zeros(3)
+    hover = TrajectorySetpoint(0, np.array([0.0, 0.0, 2.0]), zero, zero, 0.0, np.zeros(2),
+                               np.zeros(2), np.zeros(2))  # fmt: skip
+    q = []
+    for _ in range(15_000):
+        t = plant.t_us
+        if t % 20_000 == 0:
+            fw.push(dataclasses.replace(hover, t_us=t), t)
+        for s in samples:
+            fw.push(measurement(s, config.sensors))
+        fw.advance_to(t)
+        if t == 1_000_000:
+            assert fw.commander.arm(t)[0] and fw.commander.set_mode(FlightMode.OFFBOARD, t)[0]
+        out = fw.topics.actuator_outputs.latest
+        samples = plant.step(RotorCommand(out.rotor_speeds, out.joint_torques))
+        q.append(plant.state[0:8].copy())
+    hovering = np.array(q[5000:])  # from t = 5 s
+    assert np.abs(hovering[:, 2] - 2.0).max() < 0.02
+    assert np.rad2deg(np.abs(hovering[:, 6:8])).max() < 2.0
+    assert fw.estimator.arm.reinitializations == 0

@@ -399,6 +399,27 @@ def test_outlier_is_gated_counted_and_ignored(case):
     assert np.abs(final.position - truth.position[i]).max() < tolerance
 
 
+def test_a_pose_rejected_for_long_resets_the_filter_to_the_pose():
+    """A filter that has lost track (here: started 0.5 m off with a 1 mm prior, so every
+    pose is gated) rejects ``reset_after_rejections`` poses in a row, then resets position
+    and attitude to the pose, as PX4's EKF2 does — and from then on fuses and tracks."""
+    log = load_log(LOG_PATHS[1])
+    truth = Truth.of(log)
+    wrong = guess_near_truth(truth, **CONSISTENCY_SIGMAS)
+    wrong = dataclasses.replace(
+        wrong, position=tuple(np.add(wrong.position, (0.5, 0.0, 0.0))), position_sigma=0.001
+    )
+    est = Estimator(initial=wrong)
+    measurements = measurements_from_log(log, LAB_SENSORS)
+    rest = run_until(est, measurements, 1_000_000)
+    assert est.ekf.resets == 1
+    assert est.stats["pose"].gated == EstimatorConfig().ekf.pose.reset_after_rejections
+    final = live(est, rest)[-1]
+    i = truth.row(final.t_us)
+    assert final.healthy, final.flags
+    assert np.abs(final.position - truth.position[i]).max() < 0.005
+
+
 # -------------------------------------------------------------------------- health
 
 

@@ -49,8 +49,12 @@ class InnerLoopConfig:
     # Defaults for real rotors: the 20 ms motor lag bounds the rate loop's crossover
     # (K_D / I ≈ 25 rad/s) and the disturbance learning below it. Without actuator
     # dynamics (the `paper` fidelity) far stiffer gains work: tools/params/paper.toml.
+    # The joints' rate gains are bounded by the arm filter's lag on 12-bit encoders: with
+    # K_D = (0.15, 0.05) a hover with the arm hanging (ζ_d = 0) went into a limit cycle
+    # after ~2 s and then lost the arm (tests/test_closed_loop.py::
+    # test_take_off_from_the_ground_and_hover_with_the_arm_hanging).
     Lambda: Vec5 = (10.0, 10.0, 6.0, 25.0, 25.0)  # 1/s, Λ_s (eq. (36))
-    K_D: Vec5 = (0.5, 0.5, 0.3, 0.15, 0.05)  # N m s, K_D (eq. (39))
+    K_D: Vec5 = (0.5, 0.5, 0.3, 0.1, 0.03)  # N m s, K_D (eq. (39))
     Gamma: tuple[float, ...] = (2e-5, 2e-5, 2e-5, 1e-6, 1e-6, 1e-7, 2e-3, 2e-3)  # Γ_θ (eq. (40))
     theta_min_ratio: float = 0.25  # projection box: [ratio · nominal, …]
     theta_max_ratio: float = 4.0  # … and the upper side

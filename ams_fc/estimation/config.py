@@ -70,14 +70,30 @@ class ImuNoiseConfig:
 
 @dataclass(frozen=True)
 class PoseNoiseConfig:
-    """Motion capture: position σ per axis and attitude σ per axis-angle component."""
+    """Motion capture: position σ per axis and attitude σ per axis-angle component.
+
+    ``reset_after_rejections`` consecutive gated poses reset position and attitude to the
+    pose (as PX4's EKF2 resets on failed fusion): motion capture measures the pose directly,
+    so a filter that rejects it that long has lost track (an impact outside the IMU model,
+    say), and gating alone would keep it lost for good.
+    """
 
     position_sigma: float = 0.001  # m
     attitude_sigma: float = math.radians(0.1)  # rad
+    reset_after_rejections: int = 10  # 0.1 s at 100 Hz
+    reset_velocity_sigma: float = 1.0  # m/s: what the velocity is worth after a reset
 
     def __post_init__(self) -> None:
         require_positive(self.position_sigma, "position_sigma")
         require_positive(self.attitude_sigma, "attitude_sigma")
+        require_positive(self.reset_velocity_sigma, "reset_velocity_sigma")
+        require(
+            isinstance(self.reset_after_rejections, int)
+            and not isinstance(self.reset_after_rejections, bool)
+            and self.reset_after_rejections >= 1,
+            "reset_after_rejections",
+            f"must be a positive integer, got {self.reset_after_rejections!r}",
+        )
 
 
 @dataclass(frozen=True)

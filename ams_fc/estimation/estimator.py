@@ -99,6 +99,7 @@ class Estimator:
         self.ekf.reset(initial)
         self.arm.reset(initial)
         self.health.reset()
+        self._pose_rejections = 0  # consecutive gated poses
         self._imu_t_us: int | None = None
         self._gyro = [0.0, 0.0, 0.0]  # the latest raw gyro sample, rad/s
 
@@ -137,7 +138,13 @@ class Estimator:
         ok = p is not None and q is not None
         ok = ok and abs(math.sqrt(sum(c * c for c in q)) - 1.0) < _QUAT_NORM_TOLERANCE
         result = self.ekf.update_pose(np.array(p), quat_normalize(q)) if ok else None
-        return self._fuse("pose", m.t_us, result)
+        accepted = self._fuse("pose", m.t_us, result)
+        if result is not None:
+            self._pose_rejections = 0 if accepted else self._pose_rejections + 1
+            if self._pose_rejections >= self.config.ekf.pose.reset_after_rejections:
+                self.ekf.reset_to_pose(np.array(p), quat_normalize(q))
+                self._pose_rejections = 0
+        return accepted
 
     def _update_gps(self, m: GpsMeasurement) -> bool:
         p, v = _vector(m.position, 3), _vector(m.velocity, 3)

@@ -127,6 +127,7 @@ class VehicleEkf:
         )
         self.kf.x = np.zeros(DIM_X)
         self.kf.P = np.diag(np.square(sigmas))
+        self.resets = 0  # resets to the pose after consecutive rejections
         self._imu_prev: tuple[list[float], list[float]] | None = None
 
     def sigmas(self) -> tuple[float, float, float]:
@@ -211,6 +212,23 @@ class VehicleEkf:
         y[0:3] = position - self.p
         y[3:6] = rotation_log(self.R.T @ quat_to_rotation(quaternion))
         return self._update(y, self._H_pose, self._R_pose)
+
+    def reset_to_pose(self, position: np.ndarray, quaternion: Quaternion) -> None:
+        """Position and attitude ← the pose, with the pose's σ; the velocity keeps its value
+        with σ ``reset_velocity_sigma``; the biases are kept. Cross-covariances of the reset
+        states are dropped: after the reset they are what the pose says, independently."""
+        c = self.config.pose
+        self._inject_and_reset()
+        self.p = np.array(position, dtype=float)
+        self.q = quat_normalize(quaternion)
+        self.R = quat_to_rotation(self.q)
+        P = self.kf.P
+        for block, sigma in ((POS, c.position_sigma), (VEL, c.reset_velocity_sigma),
+                             (ATT, c.attitude_sigma)):  # fmt: skip
+            P[block, :] = 0.0
+            P[:, block] = 0.0
+            P[block, block] = sigma**2 * _I3
+        self.resets += 1
 
     def update_gps(self, position: np.ndarray, velocity: np.ndarray) -> tuple[bool, float]:
         """GPS in the local frame, 6-D: y = [p̃ − p, ṽ − v],  H = [I 0 0 0 0; 0 I 0 0 0],
