@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ams_common import rigid_body as rb
 from ams_common.vehicle import VehicleParams
@@ -19,50 +20,82 @@ __all__ = ["ErrorLog", "format_table", "summary"]
 _ANGLE_CELLS = ("phi", "theta", "psi", "zeta1", "zeta2")
 
 
-def _wrap(a: float) -> float:
+def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def _tips(q: np.ndarray, packed: np.ndarray) -> np.ndarray:
+    """End effectors in W (n, 3) of the configurations q (n, 8), as
+    `dynamics.end_effector_position` minus its validation (these are the plant's own valid
+    states). ``@`` is BLAS's gemv here as in numpy, so each row is bit for bit what a call
+    per step gave."""
+    out = np.empty((q.shape[0], 3))
+    for i in range(q.shape[0]):
+        r_ee = rb.link_geometry(q[i, 6], q[i, 7], packed)[6]
+        out[i] = q[i, 0:3] + rb.rotation(q[i, 3], q[i, 4], q[i, 5]) @ r_ee
+    return out
 
 
 @dataclass
 class ErrorLog:
-    """Per-step errors (m and deg) in CELLS order, plus the time series for figures."""
+    """Per-step samples of a run; the errors (m and deg, CELLS order) follow at the end.
+
+    :meth:`add` runs every physics step, so it only keeps its arguments; forward kinematics
+    and errors are computed once, over the whole run, when asked for. The arrays handed to
+    :meth:`add` are kept, not copied: callers pass fresh ones and do not mutate them after
+    (the plant's ``state`` is a copy, a reference is built per call).
+    """
 
     vehicle: VehicleParams
-    rows: list[np.ndarray] = field(default_factory=list)
-    series: list[np.ndarray] = field(default_factory=list)  # t, q (8), q_d (8), φ_d, θ_d
-    _packed: np.ndarray | None = None
+    _steps: list[tuple[float, np.ndarray, Reference, np.ndarray, bool]] = field(
+        default_factory=list
+    )
+    _series: np.ndarray | None = None  # the packed samples, until the next add
 
     def add(self, t: float, q: np.ndarray, ref: Reference, euler_cmd: np.ndarray, scored: bool):
-        q_des = np.concatenate([ref.position, [0.0, 0.0, ref.yaw], ref.joints])
-        self.series.append(np.concatenate([[t], q, q_des, euler_cmd[0:2]]))
-        if not scored:
-            return
-        ee, ee_d = self._tip(q), self._tip(q_des)
-        angles = [q[3] - euler_cmd[0], q[4] - euler_cmd[1], _wrap(q[5] - ref.yaw),
-                  q[6] - ref.joints[0], q[7] - ref.joints[1]]  # fmt: skip
-        self.rows.append(np.concatenate([q[0:3] - ref.position, ee - ee_d, np.rad2deg(angles)]))
+        self._steps.append((t, q, ref, euler_cmd, scored))
+        self._series = None
 
-    def _tip(self, q: np.ndarray) -> np.ndarray:
-        """End effector in W, as `dynamics.end_effector_position`, minus its validation:
-        this runs every physics step on the plant's own (valid) state."""
-        if self._packed is None:
-            self._packed = rb.pack(self.vehicle)
-        r_ee = rb.link_geometry(q[6], q[7], self._packed)[6]
-        return q[0:3] + rb.rotation(q[3], q[4], q[5]) @ r_ee
+    def time_series(self) -> np.ndarray:
+        """(n, 19): t, q (8), q_desired (8) = [p_d, 0, 0, ψ_d, ζ_d], φ_d, θ_d."""
+        if self._series is None:
+            steps = self._steps
+            series = np.zeros((len(steps), 19))
+            if steps:
+                series[:, 0] = [s[0] for s in steps]
+                series[:, 1:9] = [s[1] for s in steps]
+                series[:, 9:12] = [s[2].position for s in steps]
+                series[:, 14] = [s[2].yaw for s in steps]
+                series[:, 15:17] = [s[2].joints for s in steps]
+                series[:, 17:19] = [s[3][0:2] for s in steps]
+            self._series = series
+        return self._series
+
+    def errors(self) -> np.ndarray:
+        """(n_scored, 11): the signed errors of the scored steps, in CELLS order."""
+        scored = np.array([s[4] for s in self._steps], dtype=bool)
+        rows = self.time_series()[scored]
+        q, q_des, euler_cmd = rows[:, 1:9], rows[:, 9:17], rows[:, 17:19]
+        packed = rb.pack(self.vehicle)
+        tips = _tips(np.ascontiguousarray(q), packed)
+        tips_des = _tips(np.ascontiguousarray(q_des), packed)
+        angles = np.column_stack([
+            q[:, 3] - euler_cmd[:, 0], q[:, 4] - euler_cmd[:, 1], _wrap(q[:, 5] - q_des[:, 5]),
+            q[:, 6] - q_des[:, 6], q[:, 7] - q_des[:, 7],
+        ])  # fmt: skip
+        return np.hstack([q[:, 0:3] - q_des[:, 0:3], tips - tips_des, np.rad2deg(angles)])
 
     def metrics(self) -> dict[str, dict[str, float]]:
-        if not self.rows:
+        errors = np.abs(self.errors())
+        if not len(errors):
             raise ValueError("score: the run ended before its scoring window")
-        errors = np.abs(np.array(self.rows))
         rms = np.sqrt(np.mean(errors**2, axis=0))
         worst = errors.max(axis=0)
         return {
             "rms": {c: float(v) for c, v in zip(CELLS, rms, strict=True)},
             "max": {c: float(v) for c, v in zip(CELLS, worst, strict=True)},
         }
-
-    def time_series(self) -> np.ndarray:
-        return np.array(self.series)
 
 
 def summary(metrics: dict, paper: PaperTable | None) -> dict[str, dict[str, bool]]:
