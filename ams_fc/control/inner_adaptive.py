@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ams_common import rigid_body as rb
 from ams_common.typed_config import require, require_positive
@@ -81,8 +82,44 @@ class InnerLoopOutput:
     error: np.ndarray  # (5,) α − α_d (rad), yaw wrapped
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
+@njit(cache=True)
+def _wrap(angle: float) -> float:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def _law_step(
+    alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, adapt, theta_hat, d_hat,
+    Lambda, K_D, Gamma, Gamma_d, d_max, sigma, theta_nominal, theta_lo, theta_hi,
+    estimate_disturbance, geometry,
+):  # fmt: skip
+    """Eqs. (36)–(40) as in the module docstring; returns (τ, s, α̃, θ̂⁺, d̂⁺).
+
+    Compiled because it runs at 500 Hz on 5-vectors, where numpy's per-call overhead is
+    the whole cost. The operations and their order are numpy's (``@`` is the same BLAS
+    gemv, the norm is √(s·s) as ``np.linalg.norm`` computes it), so results are the same
+    to the last bit.
+    """
+    err = alpha - alpha_d
+    err[2] = _wrap(err[2])
+    err_dot = alpha_dot - alpha_d_dot
+    s = err_dot + Lambda * err
+    v_r = alpha_d_dot - Lambda * err
+    a_r = alpha_d_ddot - Lambda * err_dot
+    Y = regressor(alpha, alpha_dot, v_r, a_r, p_ddot, geometry)
+    tau = Y @ theta_hat - K_D * s
+    if estimate_disturbance:
+        tau = tau + d_hat
+    if adapt:
+        if estimate_disturbance:
+            d_hat = np.clip(d_hat - dt * Gamma_d * s, -d_max, d_max)
+        # eq. (40) with the e-modification, then projection onto the box (valid for a
+        # diagonal Γ)
+        theta = e_modification_step(
+            theta_hat, Y.T @ s, np.sqrt(np.dot(s, s)), Gamma, sigma, theta_nominal, dt
+        )
+        theta_hat = np.clip(theta, theta_lo, theta_hi)
+    return tau, s, err, theta_hat, d_hat
 
 
 class NonlinearAdaptiveController:
@@ -95,6 +132,7 @@ class NonlinearAdaptiveController:
         self._Gamma = np.array(c.Gamma)
         self._Gamma_d = np.array(c.Gamma_d)
         self._d_max = np.array(c.disturbance_max)
+        self._no_coupling = np.zeros(3)
         self.theta_nominal = theta_of(nominal)
         self._theta_lo = c.theta_min_ratio * self.theta_nominal
         self._theta_hi = c.theta_max_ratio * self.theta_nominal
@@ -123,26 +161,12 @@ class NonlinearAdaptiveController:
         tracking error no longer measures a model error, and adapting on it winds the
         estimates up (the adaptive counterpart of integrator anti-windup).
         """
-        err = alpha - alpha_d
-        err[2] = _wrap(err[2])
-        err_dot = alpha_dot - alpha_d_dot
-        s = err_dot + self._Lambda * err
-        v_r = alpha_d_dot - self._Lambda * err
-        a_r = alpha_d_ddot - self._Lambda * err_dot
-        coupling = p_ddot if self.config.coupling_feedforward else np.zeros(3)
-        Y = regressor(alpha, alpha_dot, v_r, a_r, coupling, self._geometry)
-        tau = Y @ self.theta_hat - self._K_D * s
-        if self.config.estimate_disturbance:
-            tau = tau + self.d_hat
-        if adapt:
-            if self.config.estimate_disturbance:
-                d_hat = self.d_hat - dt * self._Gamma_d * s
-                self.d_hat = np.clip(d_hat, -self._d_max, self._d_max)
-            # eq. (40) with the e-modification, then projection onto the box (valid for a
-            # diagonal Γ)
-            theta = e_modification_step(
-                self.theta_hat, Y.T @ s, float(np.linalg.norm(s)), self._Gamma,
-                self.config.sigma, self.theta_nominal, dt,
-            )  # fmt: skip
-            self.theta_hat = np.clip(theta, self._theta_lo, self._theta_hi)
+        c = self.config
+        tau, s, err, self.theta_hat, self.d_hat = _law_step(
+            alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot,
+            p_ddot if c.coupling_feedforward else self._no_coupling, float(dt), bool(adapt),
+            self.theta_hat, self.d_hat, self._Lambda, self._K_D, self._Gamma, self._Gamma_d,
+            self._d_max, c.sigma, self.theta_nominal, self._theta_lo, self._theta_hi,
+            c.estimate_disturbance, self._geometry,
+        )  # fmt: skip
         return InnerLoopOutput(tau=tau, s=s, error=err)

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 from scipy.linalg import expm, solve_continuous_are, solve_continuous_lyapunov
 
 from ams_common.typed_config import require, require_positive
@@ -151,6 +152,7 @@ def desired_attitude(
     return np.array([np.clip(phi, -max_tilt, max_tilt), np.clip(theta, -max_tilt, max_tilt), yaw])
 
 
+@njit(cache=True)  # also a step of the inner loop's compiled law
 def e_modification_step(estimate, gradient, e_norm, gamma, sigma, anchor, dt):
     """One Euler step of θ̂̇ = −Γ (gradient + σ ‖e‖ (θ̂ − anchor)) (eqs. (29)–(31)).
 
