@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 import numpy as np
+from numba import njit
 
 M = TypeVar("M")
 
@@ -33,6 +34,16 @@ __all__ = [
     "VehicleState",
     "WrenchSetpoint",
 ]
+
+
+@njit(cache=True)
+def _carry_forward(x, x_dot, x_ddot, dt):
+    """(x + ẋ dt + ½ ẍ dt², ẋ + ẍ dt): a setpoint moved along its own derivatives.
+
+    Compiled because the loops read setpoints at up to 500 Hz and numpy's per-operation
+    overhead on 3-vectors is most of the cost; the operations are numpy's, in its order.
+    """
+    return x + x_dot * dt + 0.5 * x_ddot * dt * dt, x_dot + x_ddot * dt
 
 
 class Topic(Generic[M]):
@@ -149,16 +160,18 @@ class TrajectorySetpoint:
         dt = (t_us - self.t_us) * 1e-6
         if dt == 0.0:
             return self
+        position, velocity = _carry_forward(self.position, self.velocity, self.acceleration, dt)
+        joint_angles, joint_rates = _carry_forward(
+            self.joint_angles, self.joint_rates, self.joint_accelerations, dt
+        )
         return TrajectorySetpoint(
             t_us=t_us,
-            position=self.position + self.velocity * dt + 0.5 * self.acceleration * dt * dt,
-            velocity=self.velocity + self.acceleration * dt,
+            position=position,
+            velocity=velocity,
             acceleration=self.acceleration,
             yaw=self.yaw,
-            joint_angles=self.joint_angles
-            + self.joint_rates * dt
-            + 0.5 * self.joint_accelerations * dt * dt,
-            joint_rates=self.joint_rates + self.joint_accelerations * dt,
+            joint_angles=joint_angles,
+            joint_rates=joint_rates,
             joint_accelerations=self.joint_accelerations,
         )
 
@@ -181,8 +194,7 @@ class AttitudeSetpoint:
         """(Φ_d, Φ̇_d, Φ̈_d) at ``t_us``: the command as the outer loop shaped it, carried
         forward along its own derivatives between outer-loop updates."""
         dt = (t_us - self.t_us) * 1e-6
-        rates = self.euler_rates + self.euler_accelerations * dt
-        euler = self.euler + self.euler_rates * dt + 0.5 * self.euler_accelerations * dt * dt
+        euler, rates = _carry_forward(self.euler, self.euler_rates, self.euler_accelerations, dt)
         return euler, rates, self.euler_accelerations
 
 

@@ -12,6 +12,7 @@ attitude (eq. (33)).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ams_common import rigid_body as rb
 
@@ -24,7 +25,8 @@ def collective_thrust(force_world: np.ndarray, euler: np.ndarray, min_cos_tilt: 
     return max(float(force_world[2]) / r33, 0.0)
 
 
+@njit(cache=True)  # at 500 Hz: numpy's solve costs ~15 µs of overhead on a 3×3
 def body_moments(tau_euler: np.ndarray, euler: np.ndarray) -> np.ndarray:
-    """[U₂ U₃ U₄] = W⁻ᵀ τ_Φ (3,), N m in B."""
+    """[U₂ U₃ U₄] = W⁻ᵀ τ_Φ (3,), N m in B (the same LAPACK gesv as numpy's solve)."""
     W = rb.body_rate_matrix(euler[0], euler[1])
     return np.linalg.solve(W.T, tau_euler)
