@@ -17,6 +17,8 @@ histogram) and overruns — what PX4's ``work_queue status`` and ``perf`` show.
 
 from __future__ import annotations
 
+import bisect
+import operator
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,6 +30,10 @@ from ams_common.typed_config import require
 __all__ = ["Scheduler", "Task", "TaskStats"]
 
 _LATENESS_BINS_US = np.concatenate([[0], np.geomspace(1, 1e6, 61)])  # for the p99
+# The same edges as floats: ``bisect`` on a list is np.searchsorted(side="right") without
+# numpy's per-call overhead, which in lockstep (every run, every task) was most of `record`.
+_LATENESS_EDGES_US = _LATENESS_BINS_US.tolist()
+_due = operator.attrgetter("next_due_us")
 
 
 @dataclass
@@ -46,7 +52,7 @@ class TaskStats:
         self.cpu_total_s += cpu_s
         self.cpu_max_s = max(self.cpu_max_s, cpu_s)
         self.late_max_us = max(self.late_max_us, late_us)
-        k = int(np.searchsorted(_LATENESS_BINS_US, late_us, side="right")) - 1
+        k = bisect.bisect_right(_LATENESS_EDGES_US, late_us) - 1
         self.late_hist[min(max(k, 0), len(self.late_hist) - 1)] += 1
 
     @property
@@ -90,7 +96,7 @@ class Scheduler:
             task.stats = TaskStats()
 
     def next_due_us(self) -> int:
-        return min(t.next_due_us for t in self.tasks)
+        return _due(min(self.tasks, key=_due))
 
     def run_due(self, now_us: int, *, wall_clock: Callable[[], int] | None = None) -> int:
         """Run everything due by ``now_us``; returns how many task runs happened.
@@ -100,7 +106,7 @@ class Scheduler:
         """
         ran = 0
         while True:
-            task = min(self.tasks, key=lambda t: t.next_due_us)  # ties: registration order
+            task = min(self.tasks, key=_due)  # ties: registration order
             due = task.next_due_us
             if due > now_us:
                 break
