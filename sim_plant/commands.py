@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,7 +15,10 @@ def as_vector(name: str, value: object, n: int) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    # A sum is finite only if every term is (inf and NaN propagate); only when it is not
+    # (a bad value, or finite ones that overflow the sum) is the elementwise test needed.
+    # Commands pass here every physics step, where numpy's isfinite().all() was the cost.
+    if not math.isfinite(sum(arr.tolist())) and not np.isfinite(arr).all():
         raise ValueError(f"{name}: must be finite, got {arr}")
     return arr
 

@@ -12,6 +12,9 @@ eqs. (101), (77)):
 
 The hot paths (one call per IMU sample) work on Python floats and tuples, which is cheaper
 than numpy for 3- and 4-vectors; the results that feed matrix algebra are numpy arrays.
+Those the IMU prediction uses are also ``register_jitable``: plain Python when called from
+Python, compiled into the prediction kernel of :mod:`.vehicle_ekf` (the same operations, so
+the same bits).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 
 __all__ = [
     "Quaternion",
@@ -40,12 +44,14 @@ Quaternion = tuple[float, float, float, float]
 _SMALL_ANGLE = 1e-8
 
 
+@register_jitable
 def skew(v: np.ndarray | list[float]) -> np.ndarray:
     """[v]×, the matrix with [v]× u = v × u."""
     x, y, z = v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+@register_jitable
 def quat_multiply(q: Quaternion, p: Quaternion) -> Quaternion:
     """Hamilton product q ⊗ p (Solà eq. (12))."""
     w0, x0, y0, z0 = q
@@ -58,6 +64,7 @@ def quat_multiply(q: Quaternion, p: Quaternion) -> Quaternion:
     )
 
 
+@register_jitable
 def quat_exp(rx: float, ry: float, rz: float) -> Quaternion:
     """Exp(r): the unit quaternion of rotation vector r = (rx, ry, rz), rad."""
     angle = math.sqrt(rx * rx + ry * ry + rz * rz)
@@ -68,6 +75,7 @@ def quat_exp(rx: float, ry: float, rz: float) -> Quaternion:
     return (math.cos(0.5 * angle), k * rx, k * ry, k * rz)
 
 
+@register_jitable
 def quat_normalize(q: Quaternion) -> Quaternion:
     """q / |q| with w ≥ 0 (the same attitude always has the same representative)."""
     w, x, y, z = q
@@ -77,6 +85,7 @@ def quat_normalize(q: Quaternion) -> Quaternion:
     return (w / n, x / n, y / n, z / n)
 
 
+@register_jitable
 def quat_to_rotation(q: Quaternion) -> np.ndarray:
     """R(q), the (3, 3) rotation matrix of unit quaternion q (Solà eq. (115))."""
     w, x, y, z = q

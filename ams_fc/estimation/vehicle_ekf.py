@@ -43,6 +43,7 @@ import math
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from numba import njit
 
 from ams_fc.estimation.config import InitialGuess, VehicleEkfConfig
 from ams_fc.estimation.gating import Gate, gated_update
@@ -73,6 +74,43 @@ def _selection(*blocks: slice) -> np.ndarray:
     return H
 
 
+@njit(cache=True)
+def _propagate(q, R0, p, v, b_g, b_a, gyro0, accel0, gyro1, accel1, dt, g, F, P, Q):
+    """One IMU interval (module docstring): returns (q⁺, R(q⁺), v⁺, p⁺); writes F's
+    state-dependent blocks and P ← F P Fᵀ + Q in place.
+
+    Compiled because it runs per IMU sample on 3-vectors and 3×3 blocks, where numpy's
+    per-call overhead was the cost. The rotation helpers are the Python ones (jitable),
+    ``@`` is the same BLAS as numpy's, so the result is bit for bit the numpy one's.
+    """
+    wx = 0.5 * (gyro0[0] + gyro1[0]) - b_g[0]
+    wy = 0.5 * (gyro0[1] + gyro1[1]) - b_g[1]
+    wz = 0.5 * (gyro0[2] + gyro1[2]) - b_g[2]
+    f_b = (
+        0.5 * (accel0[0] + accel1[0]) - b_a[0],
+        0.5 * (accel0[1] + accel1[1]) - b_a[1],
+        0.5 * (accel0[2] + accel1[2]) - b_a[2],
+    )
+    f = np.array(f_b)
+    dq = quat_exp(wx * dt, wy * dt, wz * dt)
+    q1 = quat_normalize(quat_multiply(q, dq))
+    R1 = quat_to_rotation(q1)
+    a = 0.5 * ((R0 + R1) @ f) + g
+    v1 = v + a * dt
+    p1 = p + 0.5 * dt * (v + v1)
+
+    F_va = R1 * (-dt)  # ∂δv⁺/∂δb_a = −R Δt
+    F_vt = F_va @ skew(f_b)  # ∂δv⁺/∂δθ = −R [f]× Δt
+    F[VEL, ATT] = F_vt
+    F[VEL, BA] = F_va
+    F[POS, ATT] = (0.5 * dt) * F_vt
+    F[POS, BA] = (0.5 * dt) * F_va
+    F[ATT, ATT] = quat_to_rotation(dq).T  # Exp(ω Δt)ᵀ
+    P[:, :] = (F @ P) @ F.T
+    P += Q
+    return q1, R1, v1, p1
+
+
 class VehicleEkf:
     """The vehicle filter. ``kf`` is the filterpy filter of δx (``kf.x``, ``kf.P``); the
     nominal state is ``p``, ``v``, ``q``, ``b_g``, ``b_a``. One ``predict`` per IMU sample,
@@ -85,7 +123,6 @@ class VehicleEkf:
         self.kf.x = np.zeros(DIM_X)
         self.F = np.eye(DIM_X)
         self.Q = np.zeros((DIM_X, DIM_X))
-        self._FP = np.empty((DIM_X, DIM_X))  # buffer for F P
         self._dt = math.nan  # Δt that F's constant blocks and Q were built for
         self._g = np.array([0.0, 0.0, -config.gravity])
 
@@ -147,43 +184,17 @@ class VehicleEkf:
         that ends the interval; the previous one starts it (the first sample after a reset
         stands for both). ``dt == 0`` only records the sample.
         """
-        prev = self._imu_prev or (gyro, accel)
-        self._imu_prev = (gyro, accel)
+        sample = (tuple(gyro), tuple(accel))
+        prev = self._imu_prev or sample
+        self._imu_prev = sample
         if dt <= 0.0:
             return
-        (gp, ap), bg, ba = prev, self.b_g.tolist(), self.b_a.tolist()
-        wx = 0.5 * (gp[0] + gyro[0]) - bg[0]
-        wy = 0.5 * (gp[1] + gyro[1]) - bg[1]
-        wz = 0.5 * (gp[2] + gyro[2]) - bg[2]
-        f_list = [
-            0.5 * (ap[0] + accel[0]) - ba[0],
-            0.5 * (ap[1] + accel[1]) - ba[1],
-            0.5 * (ap[2] + accel[2]) - ba[2],
-        ]
-        f = np.array(f_list)
-        dq = quat_exp(wx * dt, wy * dt, wz * dt)
-        R0 = self.R
-        self.q = quat_normalize(quat_multiply(self.q, dq))
-        R1 = self.R = quat_to_rotation(self.q)
-        a = 0.5 * ((R0 + R1) @ f) + self._g
-        v0 = self.v
-        self.v = v0 + a * dt
-        self.p = self.p + 0.5 * dt * (v0 + self.v)
-
         if dt != self._dt:
             self._set_dt(dt)
-        F = self.F
-        F_va = R1 * (-dt)  # ∂δv⁺/∂δb_a = −R Δt
-        F_vt = F_va @ skew(f_list)  # ∂δv⁺/∂δθ = −R [f]× Δt
-        F[VEL, ATT] = F_vt
-        F[VEL, BA] = F_va
-        F[POS, ATT] = (0.5 * dt) * F_vt
-        F[POS, BA] = (0.5 * dt) * F_va
-        F[ATT, ATT] = quat_to_rotation(dq).T  # Exp(ω Δt)ᵀ
-        P = self.kf.P
-        np.dot(F, P, out=self._FP)
-        np.dot(self._FP, F.T, out=P)
-        P += self.Q
+        self.q, self.R, self.v, self.p = _propagate(
+            self.q, self.R, self.p, self.v, self.b_g, self.b_a, *prev, *sample, dt, self._g,
+            self.F, self.kf.P, self.Q,
+        )  # fmt: skip
 
     def _set_dt(self, dt: float) -> None:
         """The blocks of F and Q that depend on Δt only (rebuilt when Δt changes)."""
