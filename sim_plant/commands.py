@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RotorCommand", "WrenchCommand", "as_vector"]
+__all__ = ["RotorCommand", "WrenchCommand", "all_finite", "as_vector"]
 
 
 def as_vector(name: str, value: object, n: int) -> np.ndarray:
@@ -15,12 +15,19 @@ def as_vector(name: str, value: object, n: int) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
-    # A sum is finite only if every term is (inf and NaN propagate); only when it is not
-    # (a bad value, or finite ones that overflow the sum) is the elementwise test needed.
-    # Commands pass here every physics step, where numpy's isfinite().all() was the cost.
-    if not math.isfinite(sum(arr.tolist())) and not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise ValueError(f"{name}: must be finite, got {arr}")
     return arr
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """``np.isfinite(arr).all()`` for the short vectors checked every physics step.
+
+    A sum is finite only if every term is (inf and NaN propagate), so the elementwise test
+    is needed only when it is not (a bad value, or finite ones that overflow the sum); the
+    Python sum of a short vector costs a fraction of numpy's two calls.
+    """
+    return math.isfinite(sum(arr.tolist())) or bool(np.isfinite(arr).all())
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,10 +18,11 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ams_common import rigid_body as rb
 from ams_common.vehicle import VehicleParams
-from sim_plant.commands import RotorCommand, WrenchCommand, as_vector
+from sim_plant.commands import RotorCommand, WrenchCommand, all_finite, as_vector
 from sim_plant.config import PlantConfig
 from sim_plant.contact import lowest_foot_height, new_anchors
 from sim_plant.integrator import (
@@ -161,7 +162,7 @@ class Plant:
         n = c.substeps if near else 1
         for _ in range(n):
             x = rk4_step(x, u, self._mode, self._dt / n, self._anchors, *self._kargs)
-        if not np.isfinite(x).all():
+        if not all_finite(x):
             raise FloatingPointError(f"plant state diverged at t = {self._t_us} us")
         self._x = x
         self._t_us += self._dt_us
@@ -186,20 +187,31 @@ class Plant:
         return self._last_disturbance
 
     def truth(self) -> TruthSample:
-        x = self._x
-        q, qd = x[0:8].copy(), x[8:16].copy()
-        R = rb.rotation(q[3], q[4], q[5])
-        W = rb.body_rate_matrix(q[3], q[4])
-        # p̈ at this instant under the held input: what the accelerometer feels.
-        xdot = derivative(x, self._u, self._mode, self._anchors, *self._kargs)
-        g = self.config.vehicle.g
-        specific_force = R.T @ (xdot[8:11] + np.array([0.0, 0.0, g]))
+        q, qd, R, omega_body, specific_force, rotor_speeds = _truth(
+            self._x, self._u, self._mode, self._anchors, self.config.vehicle.g, *self._kargs
+        )
         return TruthSample(
             t_us=self._t_us,
             q=q,
             qd=qd,
             R=R,
-            omega_body=W @ qd[3:6],
+            omega_body=omega_body,
             specific_force_body=specific_force,
-            rotor_speeds=x[16:20].copy(),
+            rotor_speeds=rotor_speeds,
         )
+
+
+@njit(cache=True)
+def _truth(x, u, mode, anchors, g, body, allocation, actuators, feet, contact):
+    """(q, q̇, R, ω_b, f_b, ω_rotor) of state x under the held input: fresh arrays.
+
+    Compiled because the sensors need it every IMU sample and it is a handful of small
+    products; ``@`` is numpy's BLAS here too, so the values are the numpy ones.
+    """
+    q, qd = x[0:8].copy(), x[8:16].copy()
+    R = rb.rotation(q[3], q[4], q[5])
+    W = rb.body_rate_matrix(q[3], q[4])
+    # p̈ at this instant under the held input: what the accelerometer feels.
+    xdot = derivative(x, u, mode, anchors, body, allocation, actuators, feet, contact)
+    specific_force = R.T @ (xdot[8:11] + np.array([0.0, 0.0, g]))
+    return q, qd, R, W @ qd[3:6], specific_force, x[16:20].copy()
