@@ -43,7 +43,8 @@ _ABBREV = {
     "natural": "N", "noise": "N", "nwu": "", "offboard": "OF", "outer": "OUT",
     "position": "POS", "radius": "RAD", "random": "R", "rate": "R", "rates": "RATE",
     "output": "OUTPUT", "controller": "CTRL",
-    "ratio": "R", "reinit": "RI", "rejections": "REJ", "s": "", "sigma": "SG", "thrust": "THR",
+    "ratio": "R", "reinit": "RI", "reset": "RST", "rejections": "REJ", "s": "", "sigma": "SG",
+    "thrust": "THR",
     "tilt": "TILT", "timeout": "TO", "velocity": "VEL", "vertical": "V", "walk": "W",
 }  # fmt: skip
 

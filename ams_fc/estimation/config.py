@@ -81,12 +81,10 @@ class PoseNoiseConfig:
     position_sigma: float = 0.001  # m
     attitude_sigma: float = math.radians(0.1)  # rad
     reset_after_rejections: int = 10  # 0.1 s at 100 Hz
-    reset_velocity_sigma: float = 1.0  # m/s: what the velocity is worth after a reset
 
     def __post_init__(self) -> None:
         require_positive(self.position_sigma, "position_sigma")
         require_positive(self.attitude_sigma, "attitude_sigma")
-        require_positive(self.reset_velocity_sigma, "reset_velocity_sigma")
         require(
             isinstance(self.reset_after_rejections, int)
             and not isinstance(self.reset_after_rejections, bool)

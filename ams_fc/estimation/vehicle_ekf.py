@@ -62,6 +62,7 @@ __all__ = ["ATT", "BA", "BG", "DIM_X", "POS", "VEL", "VehicleEkf"]
 
 DIM_X = 15
 POS, VEL, ATT, BG, BA = (slice(i, i + 3) for i in range(0, DIM_X, 3))
+_RESET_VELOCITY_SIGMA = 1.0  # m/s, after a reset to the pose
 
 _I3 = np.eye(3)
 
@@ -226,15 +227,16 @@ class VehicleEkf:
 
     def reset_to_pose(self, position: np.ndarray, quaternion: Quaternion) -> None:
         """Position and attitude ← the pose, with the pose's σ; the velocity keeps its value
-        with σ ``reset_velocity_sigma``; the biases are kept. Cross-covariances of the reset
-        states are dropped: after the reset they are what the pose says, independently."""
+        with σ 1 m/s (it is not measured: fusion re-learns it); the biases are kept.
+        Cross-covariances of the reset states are dropped: after the reset they are what the
+        pose says, independently."""
         c = self.config.pose
         self._inject_and_reset()
         self.p = np.array(position, dtype=float)
         self.q = quat_normalize(quaternion)
         self.R = quat_to_rotation(self.q)
         P = self.kf.P
-        for block, sigma in ((POS, c.position_sigma), (VEL, c.reset_velocity_sigma),
+        for block, sigma in ((POS, c.position_sigma), (VEL, _RESET_VELOCITY_SIGMA),
                              (ATT, c.attitude_sigma)):  # fmt: skip
             P[block, :] = 0.0
             P[:, block] = 0.0
