@@ -1,11 +1,28 @@
-"""Small helpers the test modules share: free loopback ports, elementary rotations."""
+"""Small helpers the test modules share: free loopback ports, elementary rotations, and a
+real `ams-fc` + `ams-plant` pair for the tests that drive standard ground tools."""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
+import shutil
 import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from ams_common.typed_config import with_overrides
+from mavlink_bridge.arm import encode_arm_setpoint
+from sim_plant.config import PlantConfig, dump_config
 
 HOST = "127.0.0.1"
 
@@ -36,3 +53,135 @@ def rot_y(a: float) -> np.ndarray:
 def rot_z(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def free_tcp_port() -> int:
+    """A free TCP port on 127.0.0.1 (e.g. for mavsdk_server's gRPC)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
+
+
+def command(name: str, module: str) -> list[str]:
+    """The installed console script, else ``python -m module``."""
+    exe = shutil.which(name)
+    return [exe] if exe else [sys.executable, "-m", module]
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGTERM (the processes write their logs on it), SIGKILL if that is not enough."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=timeout)
+
+
+@dataclass
+class Sitl:
+    """A running `ams-fc` + `ams-plant` pair on 127.0.0.1 (see :func:`sitl`)."""
+
+    ground_ports: list[int]  # one per FC ground link: where the FC sends, a client listens
+    stats: Path  # the FC's --stats JSON
+    truth: Path  # the plant's --truth-log
+    fc: subprocess.Popen
+    plant: subprocess.Popen
+
+    def read_stats(self) -> dict:
+        return json.loads(self.stats.read_text())
+
+    def truth_position_nwu(self) -> np.ndarray:
+        """The plant's latest logged body position, world NWU (the log is valid mid-run)."""
+        log = np.load(self.truth)
+        return np.array(log["q"][-1, :3])
+
+
+@contextlib.contextmanager
+def sitl(tmp_path: Path, links: int = 1) -> Iterator[Sitl]:
+    """`ams-fc` with ``links`` ground links and `ams-plant` landed at the origin, calm.
+
+    The plant's default configuration without the scored disturbance; the FC binds
+    127.0.0.1 only and sends each link to a free port; the plant waits for the FC
+    (``--wait-for-fc``) and logs its truth. Both are stopped however the block ends.
+    """
+    plant_port, *ports = free_udp_ports(1 + 2 * links)
+    ground_ports, local_ports = ports[:links], ports[links:]
+    config = tmp_path / "calm.toml"
+    config.write_text(dump_config(with_overrides(PlantConfig(), {"disturbance.enabled": False})))
+    stats, truth = tmp_path / "fc_stats.json", tmp_path / "truth.npy"
+    fc_args = ["--bind", HOST, "--plant-port", str(plant_port)]
+    for port, local in zip(ground_ports, local_ports, strict=True):
+        fc_args += ["--gcs", f"{HOST}:{port}@{local}"]
+    fc_args += ["--tlog", str(tmp_path / "fc.tlog"), "--stats", str(stats)]
+    plant_args = ["--fc", f"{HOST}:{plant_port}", "--config", str(config)]
+    plant_args += ["--start", "landed", "--wait-for-fc", "--truth-log", str(truth)]
+    procs: list[subprocess.Popen] = []
+    try:
+        with (tmp_path / "fc_stderr.txt").open("w") as err:
+            procs.append(
+                subprocess.Popen(command("ams-fc", "ams_fc.mavlink_fc") + fc_args, stderr=err)
+            )
+        with (tmp_path / "plant_out.txt").open("w") as out:
+            procs.append(
+                subprocess.Popen(
+                    command("ams-plant", "sim_plant.process") + plant_args,
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                )
+            )
+        yield Sitl(ground_ports, stats, truth, procs[0], procs[1])
+    finally:
+        for proc in reversed(procs):  # the plant first: it would wait for a dead FC
+            stop_process(proc)
+
+
+class ArmCompanion(threading.Thread):
+    """A pymavlink client on its own FC link: streams a constant ``ARM_SP`` (which MAVSDK
+    and MAVProxy cannot send) and records the FC's HEARTBEATs (armed flag, custom mode).
+
+    It listens where the FC sends and answers from that socket, as a GCS does, so it never
+    takes over the link of the tool under test.
+    """
+
+    def __init__(self, port: int, joints: tuple[float, float], rate_hz: float = 20.0) -> None:
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:{HOST}:{port}", source_system=246, source_component=190
+        )
+        self.joints = joints
+        self.period_s = 1.0 / rate_hz
+        self.stop = threading.Event()
+        self.heartbeats: list[tuple[float, bool, int]] = []  # (wall time, armed, custom_mode)
+
+    def run(self) -> None:
+        next_send = 0.0
+        while not self.stop.is_set():
+            msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=self.period_s)
+            if msg is not None and msg.get_srcSystem() == 1:
+                armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.heartbeats.append((time.monotonic(), armed, int(msg.custom_mode)))
+            now = time.monotonic()
+            if self.heartbeats and now >= next_send:  # the FC's address is known from here on
+                next_send = now + self.period_s
+                self.conn.mav.send(encode_arm_setpoint(0, self.joints, (0.0, 0.0), (0.0, 0.0)))
+        self.conn.close()
+
+    def wait_armed(self, armed: bool, timeout: float) -> float:
+        """Wall seconds until a HEARTBEAT with this armed state (AssertionError after
+        ``timeout``)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if any(a == armed for t, a, _ in list(self.heartbeats) if t >= t0):
+                return time.monotonic() - t0
+            time.sleep(0.05)
+        raise AssertionError(f"no HEARTBEAT with armed={armed} within {timeout} s")
+
+    def __enter__(self) -> ArmCompanion:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.join(timeout=5.0)
