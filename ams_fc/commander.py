@@ -2,7 +2,12 @@
 
 A pure state machine: the firmware task feeds it the time and the vehicle state and asks
 it for the setpoint the controllers should fly; MAVLink commands call its methods and get
-``(accepted, reason)`` back, so every refusal carries a sentence for STATUSTEXT.
+an :class:`Answer` back: a :class:`Verdict` and a sentence for STATUSTEXT. The verdict
+tells a refusal that may succeed later (``TEMPORARILY_REJECTED``: a pre-arm check, a
+missing setpoint stream, the vehicle not landed yet) from one that cannot succeed in this
+configuration (``DENIED``: a mode this commander lacks, arming disabled by the vehicle's
+configuration, a takeoff target below the vehicle), so a ground station knows whether
+retrying can help — the distinction PX4 draws in its COMMAND_ACKs.
 
 Modes carry PX4's custom-mode numbers (``main_mode``, ``sub_mode``) so that ground tools
 read them as they read PX4's: POSCTL (3) holds position, OFFBOARD (6) flies the external
@@ -13,7 +18,10 @@ Rules (PX4's, with PX4's parameter names in brackets):
   (PX4 requires the stream before the switch). If the stream stops for
   ``offboard_loss_timeout`` [COM_OF_LOSS_T] the failsafe action [COM_OBL_RC_ACT] runs:
   hold (loiter) for ``hold_before_land_s``, then land.
-- Arming needs a healthy estimate unless forced (PX4's pre-arm checks, minimal here).
+- Arming needs a healthy estimate unless forced (PX4's pre-arm checks, minimal here), and
+  ``arm_enabled``: a vehicle configured not to arm (a bench set-up) is never armed.
+- Takeoff climbs to a given local height, or ``takeoff_altitude`` [MIS_TAKEOFF_ALT] above
+  the point where it was commanded (PX4: above home, which PX4 sets at arming).
 - Land descends at ``land_speed`` [MPC_LAND_SPEED]; once landed (slow and still for
   ``landed_time_s``) the vehicle disarms after ``disarm_after_land_s`` [COM_DISARM_LAND].
 """
@@ -29,7 +37,7 @@ import numpy as np
 from ams_common.typed_config import require_positive
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
-__all__ = ["Commander", "CommanderConfig", "FlightMode"]
+__all__ = ["Answer", "Commander", "CommanderConfig", "FlightMode", "Verdict"]
 
 
 class FlightMode(Enum):
@@ -54,6 +62,36 @@ class FlightMode(Enum):
         return None
 
 
+class Verdict(Enum):
+    """How a command was answered (mapped onto MAV_RESULT by the ground protocol)."""
+
+    ACCEPTED = "accepted"
+    TEMPORARILY_REJECTED = "temporarily_rejected"  # the state may change: try again later
+    DENIED = "denied"  # impossible in this configuration: retrying cannot help
+
+
+@dataclass(frozen=True)
+class Answer:
+    verdict: Verdict
+    text: str  # what happened, or why not (STATUSTEXT)
+
+    @property
+    def accepted(self) -> bool:
+        return self.verdict is Verdict.ACCEPTED
+
+
+def _accepted(text: str) -> Answer:
+    return Answer(Verdict.ACCEPTED, text)
+
+
+def _later(text: str) -> Answer:
+    return Answer(Verdict.TEMPORARILY_REJECTED, text)
+
+
+def _denied(text: str) -> Answer:
+    return Answer(Verdict.DENIED, text)
+
+
 @dataclass(frozen=True)
 class CommanderConfig:
     offboard_loss_timeout: float = 1.0  # s [COM_OF_LOSS_T]
@@ -66,6 +104,7 @@ class CommanderConfig:
     landed_speed: float = 0.1  # m/s: slower than this counts as still
     landed_time_s: float = 1.0
     disarm_after_land_s: float = 2.0  # [COM_DISARM_LAND]
+    arm_enabled: bool = True  # False: this vehicle must not arm (bench, HIL set-up)
 
     def __post_init__(self) -> None:
         for name in (
@@ -97,36 +136,61 @@ class Commander:
         self._landed_since_us: int | None = None
         self._failsafe = False
         self._last_state: VehicleState | None = None
+        self._takeoff_z: float | None = None  # the takeoff's target height, local NWU z
 
     # -- commands ------------------------------------------------------------------------
-    def arm(self, now_us: int, force: bool = False) -> tuple[bool, str]:
+    def arm(self, now_us: int, force: bool = False) -> Answer:
         if self.armed:
-            return True, "already armed"
+            return _accepted("already armed")
+        if not self.config.arm_enabled:  # even forced: the configuration says never
+            return _denied("Arming denied: arming is disabled in this vehicle's configuration")
         state = self._last_state
         if not force and (state is None or not state.healthy):
             flags = ", ".join(sorted(state.flags)) if state is not None else "no estimate yet"
-            return False, f"Arming denied: estimator not ready ({flags})"
+            return _later(f"Arming denied: estimator not ready ({flags})")
         self.armed = True
         self._hold = None
         self._announce("Armed")
-        return True, "armed"
+        return _accepted("armed")
 
-    def disarm(self, force: bool = False) -> tuple[bool, str]:
+    def disarm(self, force: bool = False) -> Answer:
         if not self.armed:
-            return True, "already disarmed"
+            return _accepted("already disarmed")
         if not force and not self.landed:
-            return False, "Disarming denied: not landed"
+            return _later("Disarming denied: not landed")
         self.armed = False
         self._announce("Disarmed" + (" (forced)" if force else ""))
-        return True, "disarmed"
+        return _accepted("disarmed")
 
-    def set_mode(self, mode: FlightMode, now_us: int) -> tuple[bool, str]:
+    def set_mode(self, mode: FlightMode, now_us: int) -> Answer:
         if mode is FlightMode.OFFBOARD and not self._offboard_stream_ok(now_us):
-            return False, "Switching to Offboard denied: no offboard setpoint stream"
-        if mode is FlightMode.AUTO_TAKEOFF and not self.armed:
-            return False, "Takeoff denied: disarmed"
+            return _later("Switching to Offboard denied: no offboard setpoint stream")
+        if mode is FlightMode.AUTO_TAKEOFF:
+            return self.takeoff(now_us)
         self._enter(mode, now_us)
-        return True, mode.name
+        return _accepted(mode.name)
+
+    def set_px4_mode(self, main: int, sub: int, now_us: int) -> Answer:
+        """A mode by PX4's custom-mode numbers; one this commander lacks is DENIED."""
+        mode = FlightMode.from_px4(main, sub)
+        if mode is None:
+            return _denied(f"Mode change denied: mode {main}/{sub} unsupported")
+        return self.set_mode(mode, now_us)
+
+    def takeoff(self, now_us: int, target_z: float | None = None) -> Answer:
+        """AUTO_TAKEOFF to local height ``target_z`` (NWU, m), or ``takeoff_altitude`` above
+        where the vehicle is when None (PX4's NaN altitude: MIS_TAKEOFF_ALT)."""
+        if not self.armed:
+            return _later("Takeoff denied: disarmed")
+        state = self._last_state
+        if target_z is not None and state is not None and target_z <= state.position[2]:
+            return _denied(
+                f"Takeoff denied: target height {target_z:.2f} m is not above the vehicle"
+                f" ({state.position[2]:.2f} m)"
+            )
+        self._enter(FlightMode.AUTO_TAKEOFF, now_us)
+        self._takeoff_z = target_z
+        return _accepted(FlightMode.AUTO_TAKEOFF.name)
 
     def offboard_setpoint(self, setpoint: TrajectorySetpoint, now_us: int) -> None:
         self._offboard_sp = setpoint
@@ -164,7 +228,9 @@ class Commander:
             z = hold.position[2] - c.land_speed * t
             return _moved(hold, now_us, z, -c.land_speed)
         if self.mode is FlightMode.AUTO_TAKEOFF:
-            target = hold.position[2] + c.takeoff_altitude
+            target = self._takeoff_z
+            if target is None:
+                target = hold.position[2] + c.takeoff_altitude
             z = min(hold.position[2] + c.takeoff_speed * t, target)
             if z >= target:
                 self._enter(FlightMode.AUTO_LOITER, now_us)
@@ -180,6 +246,7 @@ class Commander:
         self.mode = mode
         self._mode_since_us = now_us
         self._hold = None  # re-anchored at the state when next asked
+        self._takeoff_z = None  # a takeoff sets its own target after entering
 
     def _hold_setpoint(self, now_us: int, state: VehicleState) -> TrajectorySetpoint:
         if self._hold is None:

@@ -14,10 +14,11 @@ What the ground sees, and why it looks like PX4 (docs/fc_process.md has the tabl
   decide everything else from this: MAVSDK and QGC choose PX4's mode names and PX4's
   *bytewise* parameter encoding because ``autopilot`` says PX4.
 * **Commands.** Every COMMAND_LONG / COMMAND_INT addressed to us gets exactly one
-  COMMAND_ACK; a command we do not implement is ``MAV_RESULT_UNSUPPORTED``, a refusal by the
-  commander ``TEMPORARILY_REJECTED`` (the state may change: PX4's answer to a failed
-  pre-arm check), a malformed argument ``DENIED``. The reason of a refusal follows as
-  STATUSTEXT, as PX4's ``mavlink_log_critical`` does.
+  COMMAND_ACK; a command we do not implement is ``MAV_RESULT_UNSUPPORTED``, a malformed
+  argument ``DENIED``; a refusal by the commander is what the commander says it is:
+  ``TEMPORARILY_REJECTED`` when the state may change (PX4's answer to a failed pre-arm
+  check), ``DENIED`` when this configuration never allows it. The reason of a refusal
+  follows as STATUSTEXT, as PX4's ``mavlink_log_critical`` does.
 * **Offboard setpoints.** SET_POSITION_TARGET_LOCAL_NED with PX4's type_mask rules, turned
   into the firmware's NWU :class:`~ams_fc.topics.TrajectorySetpoint` (:func:`offboard_setpoint`);
   the arm's ``ARM_SP`` joint reference is merged into it.
@@ -39,7 +40,7 @@ from importlib import metadata
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_fc.commander import FlightMode
+from ams_fc.commander import Answer, FlightMode, Verdict
 from ams_fc.firmware import Firmware
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 from mavlink_bridge import frames, geodesy
@@ -103,6 +104,11 @@ _OK = mavlink.MAV_RESULT_ACCEPTED
 _LATER = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 _DENIED = mavlink.MAV_RESULT_DENIED
 _UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+_VERDICT_RESULTS = {
+    Verdict.ACCEPTED: _OK,
+    Verdict.TEMPORARILY_REJECTED: _LATER,
+    Verdict.DENIED: _DENIED,
+}
 _RESULT_NAMES = {
     _OK: "ACCEPTED",
     _LATER: "TEMPORARILY_REJECTED",
@@ -582,10 +588,11 @@ class GroundProtocol:
         self.flush_events()
 
     @staticmethod
-    def _commander_reply(ok: bool, why: str) -> Reply:
-        # A commander refusal depends on state that can change (estimate, stream, landed):
-        # PX4 answers TEMPORARILY_REJECTED and says why in a STATUSTEXT.
-        return Reply(_OK) if ok else Reply(_LATER, why)
+    def _commander_reply(answer: Answer) -> Reply:
+        # The commander classifies its refusals (retry may help or not); the reason goes
+        # out as STATUSTEXT, an acceptance needs no words (the commander announces events).
+        result = _VERDICT_RESULTS[answer.verdict]
+        return Reply(result) if answer.accepted else Reply(result, answer.text)
 
     def _cmd_arm_disarm(self, link: GroundLink, msg: Message, p: tuple[float, ...]) -> Reply:
         if not math.isfinite(p[0]) or round(p[0]) not in (0, 1):
@@ -593,33 +600,36 @@ class GroundProtocol:
         force = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
         c = self.fw.commander
         if round(p[0]) == 1:
-            return self._commander_reply(*c.arm(self.now_us, force=force))
-        return self._commander_reply(*c.disarm(force=force))
+            return self._commander_reply(c.arm(self.now_us, force=force))
+        return self._commander_reply(c.disarm(force=force))
 
     def _set_mode(self, base_mode: float, main: float, sub: float) -> Reply:
         if not all(math.isfinite(v) for v in (base_mode, main, sub)):
             return Reply(_DENIED, "Mode change denied: non-finite mode numbers")
         if not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Reply(_DENIED, "Mode change denied: only PX4 custom modes are supported")
-        mode = FlightMode.from_px4(round(main), round(sub))
-        if mode is None:
-            return Reply(
-                _DENIED, f"Mode change denied: mode {round(main)}/{round(sub)} unsupported"
-            )
-        return self._commander_reply(*self.fw.commander.set_mode(mode, self.now_us))
+        return self._commander_reply(
+            self.fw.commander.set_px4_mode(round(main), round(sub), self.now_us)
+        )
 
     def _cmd_set_mode(self, link: GroundLink, msg: Message, p: tuple[float, ...]) -> Reply:
         return self._set_mode(p[0], p[1], p[2])
 
     def _cmd_takeoff(self, link: GroundLink, msg: Message, p: tuple[float, ...]) -> Reply:
-        # param7 (altitude AMSL) is not read: the commander climbs COM_TKO_ALT above the
-        # arming point (docs/fc_process.md).
-        return self._commander_reply(
-            *self.fw.commander.set_mode(FlightMode.AUTO_TAKEOFF, self.now_us)
-        )
+        # param7 is the target altitude AMSL, as PX4 reads it; NaN means "the default":
+        # the commander's COM_TKO_ALT (PX4's MIS_TAKEOFF_ALT) above where it is.
+        altitude = p[6]
+        if math.isnan(altitude):
+            return self._commander_reply(self.fw.commander.takeoff(self.now_us))
+        if not math.isfinite(altitude):
+            return Reply(_DENIED, f"Takeoff denied: altitude {altitude!r}")
+        if self.home is None:  # AMSL needs the local frame's origin (--home first, no fix)
+            return Reply(_LATER, "Takeoff denied: no home position yet")
+        target_z = altitude - self.home.alt_m  # local NWU z is height above the home
+        return self._commander_reply(self.fw.commander.takeoff(self.now_us, target_z))
 
     def _cmd_land(self, link: GroundLink, msg: Message, p: tuple[float, ...]) -> Reply:
-        return self._commander_reply(*self.fw.commander.set_mode(FlightMode.AUTO_LAND, self.now_us))
+        return self._commander_reply(self.fw.commander.set_mode(FlightMode.AUTO_LAND, self.now_us))
 
     def _cmd_request_message(self, link: GroundLink, msg: Message, p: tuple[float, ...]) -> Reply:
         if not math.isfinite(p[0]):

@@ -26,6 +26,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.vehicle import VehicleParams
+from ams_fc.commander import FlightMode
 from ams_fc.firmware import Firmware
 from ams_fc.gcs_protocol import (
     PX4_SITL_HOME,
@@ -674,3 +675,48 @@ def test_param_set_refusals_leave_the_value(inproc: _InProcess) -> None:
     echo = next(m for m in replies if m.get_type() == "PARAM_VALUE")
     assert echo.param_type == mavlink.MAV_PARAM_TYPE_INT32
     assert int32_from_param_float(echo.param_value) == 14
+
+
+def _command(command: int, *params: float) -> mavlink.MAVLink_command_long_message:
+    values = list(params) + [0.0] * (7 - len(params))
+    return mavlink.MAVLink_command_long_message(1, 1, command, 0, *values)
+
+
+def _ack(inproc: _InProcess, msg: mavlink.MAVLink_message) -> tuple[int, str]:
+    """The COMMAND_ACK result and the STATUSTEXTs that came with it."""
+    replies = inproc.exchange(msg)
+    (ack,) = [m for m in replies if m.get_type() == "COMMAND_ACK"]
+    return ack.result, " ".join(m.text for m in replies if m.get_type() == "STATUSTEXT")
+
+
+def test_commander_refusals_map_to_denied_or_temporarily_rejected(inproc: _InProcess) -> None:
+    arm = _command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    result, text = _ack(inproc, arm)  # no estimate yet: it may come
+    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and "estimator not ready" in text
+    inproc.fw.params.set("COM_ARM_ENAB", 0)
+    inproc.fw.reset(0)  # the commander is rebuilt from the parameters
+    force = _command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)
+    result, text = _ack(inproc, force)  # the configuration forbids it: no retry helps
+    assert result == mavlink.MAV_RESULT_DENIED and "disabled" in text
+    assert not inproc.fw.commander.armed
+
+
+def test_takeoff_reads_its_amsl_altitude_or_takes_the_default(inproc: _InProcess) -> None:
+    takeoff, c = mavlink.MAV_CMD_NAV_TAKEOFF, inproc.fw.commander
+    state = _hover_state()  # at local z = 3 m
+    c.update(0, state)
+    assert _ack(inproc, _command(takeoff, *[math.nan] * 7))[0] == (
+        mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # disarmed
+    )
+    assert _ack(inproc, _command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))[0] == 0
+    home = PX4_SITL_HOME.alt_m
+    result, text = _ack(inproc, _command(takeoff, *[math.nan] * 6, home + 2.0))
+    assert result == mavlink.MAV_RESULT_DENIED and "not above" in text  # 2 m < 3 m
+    assert _ack(inproc, _command(takeoff, *[math.nan] * 6, home + 5.0))[0] == 0
+    assert c.mode is FlightMode.AUTO_TAKEOFF
+    c.update(0, state)
+    assert c.update(10_000_000, state).position[2] == pytest.approx(5.0)  # param7 − home
+    c.set_mode(FlightMode.POSCTL, 10_000_000)
+    assert _ack(inproc, _command(takeoff, *[math.nan] * 7))[0] == 0  # NaN: COM_TKO_ALT
+    climbed = c.update(20_000_000, state).position[2]  # the protocol's clock stayed at 0
+    assert climbed == pytest.approx(3.0 + inproc.fw.params.get("COM_TKO_ALT"))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ams_common.vehicle import VehicleParams
-from ams_fc.commander import Commander, CommanderConfig, FlightMode
+from ams_fc.commander import Commander, CommanderConfig, FlightMode, Verdict
 from ams_fc.firmware import Firmware
 from ams_fc.params import MAX_NAME_LENGTH
 from ams_fc.scheduler import Scheduler
@@ -111,20 +111,21 @@ def _setpoint(t_us: int) -> TrajectorySetpoint:
 def test_arming_needs_a_healthy_estimate_unless_forced():
     c = Commander()
     c.update(0, _state(0, healthy=False))
-    ok, why = c.arm(0)
-    assert not ok and "not_converged" in why
-    assert c.arm(0, force=True)[0] and c.armed
+    answer = c.arm(0)
+    assert answer.verdict is Verdict.TEMPORARILY_REJECTED and "not_converged" in answer.text
+    assert c.arm(0, force=True).accepted and c.armed
 
 
 def test_offboard_needs_a_stream_and_its_loss_holds_then_lands():
     c = Commander(CommanderConfig(hold_before_land_s=2.0))
     c.update(0, _state(0))
     c.arm(0)
-    ok, why = c.set_mode(FlightMode.OFFBOARD, 0)
-    assert not ok and "no offboard setpoint stream" in why
+    answer = c.set_mode(FlightMode.OFFBOARD, 0)
+    assert answer.verdict is Verdict.TEMPORARILY_REJECTED
+    assert "no offboard setpoint stream" in answer.text
     for t in (0, 100_000, 200_000):
         c.offboard_setpoint(_setpoint(t), t)
-    assert c.set_mode(FlightMode.OFFBOARD, 200_000)[0]
+    assert c.set_mode(FlightMode.OFFBOARD, 200_000).accepted
     assert c.update(250_000, _state(250_000)).position[0] == 1.0  # flies the stream
     t = 1_300_000  # > 1 s without a setpoint
     sp = c.update(t, _state(t))
@@ -145,9 +146,43 @@ def test_disarm_is_refused_in_the_air_unless_forced():
         c.offboard_setpoint(_setpoint(t), t)
     c.set_mode(FlightMode.OFFBOARD, 100_000)
     c.update(150_000, _state(150_000, vz=0.3))
-    ok, why = c.disarm()
-    assert not ok and "not landed" in why
-    assert c.disarm(force=True)[0] and not c.armed
+    answer = c.disarm()
+    assert answer.verdict is Verdict.TEMPORARILY_REJECTED and "not landed" in answer.text
+    assert c.disarm(force=True).accepted and not c.armed
+
+
+def test_refusals_say_whether_a_retry_can_help():
+    """DENIED: never in this configuration; TEMPORARILY_REJECTED: the state may change."""
+    c = Commander(CommanderConfig(arm_enabled=False))
+    c.update(0, _state(0))
+    for answer in (c.arm(0), c.arm(0, force=True)):  # forcing skips checks, not the config
+        assert answer.verdict is Verdict.DENIED and "disabled" in answer.text
+    assert not c.armed
+    c = Commander()
+    c.update(0, _state(0))
+    answer = c.set_px4_mode(2, 0, 0)  # ALTCTL: this commander has no such mode
+    assert answer.verdict is Verdict.DENIED and "2/0 unsupported" in answer.text
+    assert c.mode is FlightMode.POSCTL
+    assert c.set_mode(FlightMode.AUTO_TAKEOFF, 0).verdict is Verdict.TEMPORARILY_REJECTED
+    assert c.set_px4_mode(4, 6, 0).accepted and c.mode is FlightMode.AUTO_LAND
+
+
+def test_takeoff_climbs_to_its_target_or_the_default_height():
+    c = Commander(CommanderConfig(takeoff_speed=1.0, takeoff_altitude=2.5))
+    c.update(0, _state(0, z=0.4))
+    assert c.arm(0).accepted
+    answer = c.takeoff(0, target_z=0.3)  # below the vehicle: asking again cannot help
+    assert answer.verdict is Verdict.DENIED and "not above" in answer.text
+    assert c.takeoff(0, target_z=1.5).accepted and c.mode is FlightMode.AUTO_TAKEOFF
+    c.update(0, _state(0, z=0.4))
+    assert c.update(500_000, _state(500_000, z=0.9)).position[2] == pytest.approx(0.9)
+    sp = c.update(1_200_000, _state(1_200_000, z=1.5))
+    assert sp.position[2] == pytest.approx(1.5) and c.mode is FlightMode.AUTO_LOITER
+    c.set_mode(FlightMode.POSCTL, 2_000_000)
+    assert c.takeoff(2_000_000).accepted  # no target: COM_TKO_ALT above where it is
+    c.update(2_000_000, _state(2_000_000, z=1.5))
+    sp = c.update(9_000_000, _state(9_000_000, z=4.0))
+    assert sp.position[2] == pytest.approx(1.5 + 2.5)
 
 
 def test_px4_custom_mode_encoding():

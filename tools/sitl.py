@@ -174,12 +174,12 @@ def run_inproc(
 
 
 def _arm_offboard(firmware: Firmware) -> None:
-    for ok, why in (
+    for answer in (
         firmware.commander.arm(0),
         firmware.commander.set_mode(FlightMode.OFFBOARD, 0),
     ):
-        if not ok:
-            raise RuntimeError(why)
+        if not answer.accepted:
+            raise RuntimeError(answer.text)
     firmware.scheduler.reset(0)  # run the t = 0 tasks again, now armed
 
 
