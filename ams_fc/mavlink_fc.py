@@ -52,7 +52,7 @@ from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.firmware import Firmware, FirmwareConfig
-from ams_fc.gcs_protocol import (
+from ams_fc.gcs import (
     COMPONENT_ID,
     PX4_SITL_HOME,
     SYSTEM_ID,

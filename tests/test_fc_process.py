@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ams_common.vehicle import VehicleParams
 from ams_fc.commander import FlightMode
 from ams_fc.firmware import Firmware
-from ams_fc.gcs_protocol import (
+from ams_fc.gcs import (
     PX4_SITL_HOME,
     GroundLink,
     GroundProtocol,

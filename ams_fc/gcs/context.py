@@ -1,0 +1,164 @@
+"""What every part of the ground protocol shares: identity, links, the firmware, counters.
+
+:class:`GroundContext` is handed to each service (commands, setpoints, parameters,
+telemetry): the firmware and its clock, the links, the home, the rejection counters, and
+the two ways back to the ground that every service uses — STATUSTEXT and a counted,
+rate-limited rejection notice.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from ams_fc.firmware import Firmware
+from ams_fc.gcs.statustext import statustext_chunks
+from mavlink_bridge.errors import FieldError
+from mavlink_bridge.transport import UdpEndpoint
+
+__all__ = [
+    "COMPONENT_ID",
+    "PX4_SITL_HOME",
+    "SYSTEM_ID",
+    "GroundContext",
+    "GroundLink",
+    "Home",
+    "Message",
+    "Rejections",
+    "clamp_int",
+    "for_us",
+]
+
+Message = mavlink.MAVLink_message
+
+SYSTEM_ID = 1
+COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1, PX4's autopilot component
+_WARN_INTERVAL_S = 1.0  # at most one STATUSTEXT per rejection kind per second (wall clock)
+_STATUSTEXT_LEN = 50
+
+
+@dataclass(frozen=True)
+class Home:
+    """The geodetic point of the local frame's origin (HOME_POSITION, GLOBAL_POSITION_INT)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # m AMSL
+
+
+#: PX4 SITL's default home (Zürich Irchel park), also the plant's world origin.
+PX4_SITL_HOME = Home(47.397742, 8.545594, 488.0)
+
+
+class Rejections:
+    """Rejected input counted by ``"<field>:<reason>"`` (``FieldError.field``/``.reason``)."""
+
+    def __init__(self) -> None:
+        self.counts: Counter[str] = Counter()
+
+    def add(self, field: str, reason: str) -> int:
+        """Count one rejection; returns how many of this kind there have been."""
+        key = f"{field}:{reason}"
+        self.counts[key] += 1
+        return self.counts[key]
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class GroundLink:
+    """One ground link: its endpoint and its own stream configuration (PX4: per instance).
+
+    ``intervals_us`` holds SET_MESSAGE_INTERVAL overrides (−1 = stream off); streams not
+    in it run at their default rate. ``param_queue`` holds the parameter indices still to
+    send for a PARAM_REQUEST_LIST.
+    """
+
+    def __init__(self, name: str, endpoint: UdpEndpoint) -> None:
+        self.name = name
+        self.endpoint = endpoint
+        self.intervals_us: dict[int, int] = {}
+        self.next_due_us: dict[int, int] = {}
+        self.param_queue: deque[int] = deque()
+        self.heartbeats_received = 0
+
+    def send(self, message: Message) -> bool:
+        return self.endpoint.send(message)
+
+
+def for_us(msg: Message) -> bool:
+    """Addressed to this autopilot (or broadcast), as PX4 checks every targeted message."""
+    system = int(msg.target_system)
+    component = int(getattr(msg, "target_component", 0))
+    return system in (0, SYSTEM_ID) and component in (0, COMPONENT_ID)
+
+
+def clamp_int(value: float, lo: int, hi: int) -> int:
+    return int(min(max(round(value), lo), hi))
+
+
+class GroundContext:
+    """The state the ground services share (see the module docstring).
+
+    ``home`` may be None until the plant's first GPS fix sets it (``--home first``);
+    ``sensors_seen``, ``output_fault`` and ``plant_errors`` are fed by the process's plant
+    side and reported in SYS_STATUS.
+    """
+
+    def __init__(self, firmware: Firmware, links: Iterable[GroundLink], home: Home | None) -> None:
+        self.fw = firmware
+        self.links = list(links)
+        self.home = home
+        self.rejections = Rejections()
+        self.ignored: Counter[str] = Counter()  # messages we do not act on, by type
+        self.sensors_seen: set[str] = set()  # filled by the plant side (SYS_STATUS present)
+        self.plant_errors: Callable[[], int] = lambda: 0
+        self.output_fault = False  # the process sets it when the outputs were not finite
+        self._text_id = 0
+        self._warned: dict[str, float] = {}
+
+    @property
+    def now_us(self) -> int:
+        """The firmware's clock (simulated time in lockstep)."""
+        return self.fw.scheduler.now_us
+
+    def statustext(
+        self, text: str, severity: int, links: Iterable[GroundLink] | None = None
+    ) -> None:
+        """STATUSTEXT, split into MAVLink 2 chunks (id, chunk_seq) beyond 50 bytes."""
+        chunks = statustext_chunks(text, _STATUSTEXT_LEN)
+        text_id = 0
+        if len(chunks) > 1:
+            self._text_id = self._text_id % 65535 + 1
+            text_id = self._text_id
+        targets = self.links if links is None else list(links)
+        for seq, chunk in enumerate(chunks):
+            msg = mavlink.MAVLink_statustext_message(severity, chunk, text_id, seq)
+            for link in targets:
+                link.send(msg)
+
+    def flush_events(self) -> None:
+        """Commander announcements → STATUSTEXT on every link (PX4's mavlink_log)."""
+        events = self.fw.commander.events
+        while events:
+            text = events.pop(0)
+            critical = text.startswith("Failsafe") or "denied" in text
+            severity = mavlink.MAV_SEVERITY_CRITICAL if critical else mavlink.MAV_SEVERITY_INFO
+            self.statustext(text, severity)
+
+    def reject(self, link: GroundLink, err: FieldError, what: str) -> None:
+        """Count a rejected input; tell the sender, at most once a second per kind."""
+        n = self.rejections.add(err.field, err.reason)
+        key = f"{err.field}:{err.reason}"
+        now = time.monotonic()
+        if now - self._warned.get(key, -math.inf) >= _WARN_INTERVAL_S:
+            self._warned[key] = now
+            self.statustext(
+                f"{what} rejected: {err} ({n} so far)", mavlink.MAV_SEVERITY_WARNING, [link]
+            )
