@@ -12,11 +12,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -92,6 +93,16 @@ class Sitl:
     def read_stats(self) -> dict:
         return json.loads(self.stats.read_text())
 
+    def wait_stats(self, ok: Callable[[dict], bool], timeout: float = 5.0) -> dict:
+        """The FC's stats once ``ok`` holds (the file is rewritten every wall second, so a
+        fresh state shows up there a little later); the last read if it never does."""
+        deadline = time.monotonic() + timeout
+        stats = self.read_stats()
+        while not ok(stats) and time.monotonic() < deadline:
+            time.sleep(0.2)
+            stats = self.read_stats()
+        return stats
+
     def truth_position_nwu(self) -> np.ndarray:
         """The plant's latest logged body position, world NWU (the log is valid mid-run)."""
         log = np.load(self.truth)
@@ -99,12 +110,13 @@ class Sitl:
 
 
 @contextlib.contextmanager
-def sitl(tmp_path: Path, links: int = 1) -> Iterator[Sitl]:
+def sitl(tmp_path: Path, links: int = 1, params: dict[str, float] | None = None) -> Iterator[Sitl]:
     """`ams-fc` with ``links`` ground links and `ams-plant` landed at the origin, calm.
 
     The plant's default configuration without the scored disturbance; the FC binds
-    127.0.0.1 only and sends each link to a free port; the plant waits for the FC
-    (``--wait-for-fc``) and logs its truth. Both are stopped however the block ends.
+    127.0.0.1 only, sends each link to a free port and loads ``params`` as its parameter
+    file; the plant waits for the FC (``--wait-for-fc``) and logs its truth. Both are
+    stopped however the block ends.
     """
     plant_port, *ports = free_udp_ports(1 + 2 * links)
     ground_ports, local_ports = ports[:links], ports[links:]
@@ -115,6 +127,10 @@ def sitl(tmp_path: Path, links: int = 1) -> Iterator[Sitl]:
     for port, local in zip(ground_ports, local_ports, strict=True):
         fc_args += ["--gcs", f"{HOST}:{port}@{local}"]
     fc_args += ["--tlog", str(tmp_path / "fc.tlog"), "--stats", str(stats)]
+    if params:
+        param_file = tmp_path / "params.toml"
+        param_file.write_text(tomli_w.dumps(params))
+        fc_args += ["--param-file", str(param_file)]
     plant_args = ["--fc", f"{HOST}:{plant_port}", "--config", str(config)]
     plant_args += ["--start", "landed", "--wait-for-fc", "--truth-log", str(truth)]
     procs: list[subprocess.Popen] = []

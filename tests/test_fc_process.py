@@ -720,3 +720,15 @@ def test_takeoff_reads_its_amsl_altitude_or_takes_the_default(inproc: _InProcess
     assert _ack(inproc, _command(takeoff, *[math.nan] * 7))[0] == 0  # NaN: COM_TKO_ALT
     climbed = c.update(20_000_000, state).position[2]  # the protocol's clock stayed at 0
     assert climbed == pytest.approx(3.0 + inproc.fw.params.get("COM_TKO_ALT"))
+
+
+def test_ping_requests_are_answered_to_the_sender(inproc: _InProcess) -> None:
+    """MAVLink's ping service (MAVSDK pings every link): PX4 echoes a request (target 0/0)
+    to its sender and leaves answers (a target set) alone."""
+    request = mavlink.MAVLink_ping_message(123_456_789, 42, 0, 0)
+    (pong,) = [m for m in inproc.exchange(request) if m.get_type() == "PING"]
+    assert (pong.time_usec, pong.seq) == (123_456_789, 42)
+    assert (pong.target_system, pong.target_component) == (245, 190)
+    answer = mavlink.MAVLink_ping_message(123_456_789, 43, 1, 1)
+    assert not [m for m in inproc.exchange(answer) if m.get_type() == "PING"]
+    assert "PING" not in inproc.protocol.ignored

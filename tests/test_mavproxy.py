@@ -79,8 +79,9 @@ def test_mavproxy_shows_mode_arms_and_disarms(tmp_path: Path) -> None:
             print(f"MAVProxy: armed after {armed_after_s:.2f} s, disarmed {disarmed_after_s:.2f} s")
         finally:
             stop_process(proc)
-        time.sleep(1.5)  # the stats file is rewritten every wall second
-        stats = sim.read_stats()
+        stats = sim.wait_stats(
+            lambda st: st["ground"]["commands"].get("MAV_CMD_COMPONENT_ARM_DISARM:ACCEPTED", 0) >= 2
+        )
     commands = stats["ground"]["commands"]
     assert commands.get("MAV_CMD_COMPONENT_ARM_DISARM:ACCEPTED", 0) >= 2, commands
     assert stats["armed"] is False

@@ -45,6 +45,7 @@ class GroundProtocol(GroundContext):
             "PARAM_REQUEST_READ": self.parameters.on_request_read,
             "PARAM_SET": self.parameters.on_set,
             "TIMESYNC": self.telemetry.on_timesync,
+            "PING": self.telemetry.on_ping,
         }
 
     def install(self) -> None:

@@ -4,7 +4,8 @@
 lockstep everything is stamped with simulated time, like PX4's ``mavlink`` module. Stream
 rates are per link (SET_MESSAGE_INTERVAL, served by the commands), each stream built once
 per tick and only when due on some link. It also builds the messages sent on request
-(AUTOPILOT_VERSION, any stream) and answers TIMESYNC with the firmware clock.
+(AUTOPILOT_VERSION, any stream), answers TIMESYNC with the firmware clock and answers PING
+requests (MAVLink's ping service).
 """
 
 from __future__ import annotations
@@ -135,6 +136,17 @@ class Telemetry:
             # Never tc1 = 0 in the answer, even at t = 0: that would read as a request.
             clock_ns = max(1, self.ctx.now_us * 1000)
             link.send(mavlink.MAVLink_timesync_message(clock_ns, int(msg.ts1)))
+
+    def on_ping(self, link: GroundLink, msg: Message) -> None:
+        # MAVLink's ping service, as PX4 answers it: a request (target 0/0) comes back with
+        # its time and sequence, addressed to the sender (MAVSDK measures link latency so);
+        # a ping with a target is someone's answer and needs none.
+        if int(msg.target_system) == 0 and int(msg.target_component) == 0:
+            link.send(
+                mavlink.MAVLink_ping_message(
+                    int(msg.time_usec), int(msg.seq), msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
 
     def heartbeat(self) -> Message:
         """HEARTBEAT as PX4's: quadrotor, PX4 autopilot, custom mode, STANDBY/ACTIVE."""
