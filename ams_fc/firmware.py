@@ -173,13 +173,13 @@ class Firmware:
         stream raise ``RuntimeError`` with its reason). This instant's tasks then run again,
         armed, so the first output already flies.
         """
-        ok, why = self.commander.arm(now_us)
-        if ok:
-            ok, why = self.commander.set_mode(FlightMode.OFFBOARD, now_us)
-            if not ok:
+        answer = self.commander.arm(now_us)
+        if answer.accepted:
+            answer = self.commander.set_mode(FlightMode.OFFBOARD, now_us)
+            if not answer.accepted:
                 self.commander.disarm(force=True)  # all or nothing
-        if not ok:
-            raise RuntimeError(why)
+        if not answer.accepted:
+            raise RuntimeError(answer.text)
         self.scheduler.reset(now_us)
         self.scheduler.run_due(now_us)
 

@@ -14,7 +14,7 @@ Links (docs/fc_process.md has the details):
   the same time. The plant waits for that answer before its next step.
 * **Ground** — per ``--gcs HOST:PORT@LOCAL``, sends to HOST:PORT from local port LOCAL and
   answers whoever writes to LOCAL (PX4: 14540 from 14580 for the offboard API, 14550 from
-  18570 for the GCS). The protocol lives in :mod:`ams_fc.gcs_protocol`.
+  18570 for the GCS). The protocol lives in :mod:`ams_fc.gcs`.
 
 There is no real-time mode: the firmware's clock is the plant's. While no plant sends
 (before the first HIL_SENSOR, or more than a second of wall time without one) the ground
@@ -53,7 +53,7 @@ from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import ground_alignment, in_flight_alignment
 from ams_fc.firmware import Firmware, FirmwareConfig
 from ams_fc.flight_log import AttitudeSetpointLog
-from ams_fc.gcs_protocol import (
+from ams_fc.gcs import (
     COMPONENT_ID,
     PX4_SITL_HOME,
     SYSTEM_ID,

@@ -1,17 +1,28 @@
-"""Small helpers the test modules share: free loopback ports, elementary rotations, a real
-plant + FC pair for ground tools."""
+"""Small helpers the test modules share: free loopback ports, elementary rotations, and a
+real `ams-fc` + `ams-plant` pair for the tests that drive standard ground tools."""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
+import shutil
 import socket
 import subprocess
 import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.typed_config import with_overrides
+from mavlink_bridge.arm import encode_arm_setpoint
 from sim_plant.config import PlantConfig, dump_config
 
 HOST = "127.0.0.1"
@@ -45,49 +56,148 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-class SitlStack:
-    """A real ``ams-plant`` + ``ams-fc`` pair in lockstep on free loopback ports, for ground
-    tools to connect to on ``udpin:127.0.0.1:<ground_port>``. The plant starts landed at the
-    origin, without the scored disturbance, for ``duration`` simulated seconds; both
-    processes are killed on exit. Their output goes to ``<tmp>/fc.log`` and ``plant.log``."""
+def free_tcp_port() -> int:
+    """A free TCP port on 127.0.0.1 (e.g. for mavsdk_server's gRPC)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
 
-    def __init__(self, tmp: Path, duration: float = 120.0, plant_args: tuple[str, ...] = ()):
-        self.tmp = tmp
-        self.duration = duration
-        self.plant_args = plant_args
-        self.plant_port, self.ground_port, self.local_port, self.gcs_local = free_udp_ports(4)
-        self.truth = tmp / "truth.npy"
-        self.procs: list[subprocess.Popen] = []
 
-    def _start(self, name: str, args: list[str]) -> None:
-        log = open(self.tmp / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
-        self.procs.append(
-            subprocess.Popen([sys.executable, "-m", *args], stdout=log, stderr=subprocess.STDOUT)
+def command(name: str, module: str) -> list[str]:
+    """The installed console script, else ``python -m module``."""
+    exe = shutil.which(name)
+    return [exe] if exe else [sys.executable, "-m", module]
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGTERM (the processes write their logs on it), SIGKILL if that is not enough."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=timeout)
+
+
+@dataclass
+class Sitl:
+    """A running `ams-fc` + `ams-plant` pair on 127.0.0.1 (see :func:`sitl`)."""
+
+    ground_ports: list[int]  # one per FC ground link: where the FC sends, a client listens
+    stats: Path  # the FC's --stats JSON
+    truth: Path  # the plant's --truth-log
+    fc: subprocess.Popen
+    plant: subprocess.Popen
+
+    def read_stats(self) -> dict:
+        return json.loads(self.stats.read_text())
+
+    def wait_stats(self, ok: Callable[[dict], bool], timeout: float = 5.0) -> dict:
+        """The FC's stats once ``ok`` holds (the file is rewritten every wall second, so a
+        fresh state shows up there a little later); the last read if it never does."""
+        deadline = time.monotonic() + timeout
+        stats = self.read_stats()
+        while not ok(stats) and time.monotonic() < deadline:
+            time.sleep(0.2)
+            stats = self.read_stats()
+        return stats
+
+    def truth_position_nwu(self) -> np.ndarray:
+        """The plant's latest logged body position, world NWU (the log is valid mid-run)."""
+        log = np.load(self.truth)
+        return np.array(log["q"][-1, :3])
+
+
+@contextlib.contextmanager
+def sitl(tmp_path: Path, links: int = 1, params: dict[str, float] | None = None) -> Iterator[Sitl]:
+    """`ams-fc` with ``links`` ground links and `ams-plant` landed at the origin, calm.
+
+    The plant's default configuration without the scored disturbance; the FC binds
+    127.0.0.1 only, sends each link to a free port and loads ``params`` as its parameter
+    file; the plant waits for the FC (``--wait-for-fc``) and logs its truth. Both are
+    stopped however the block ends.
+    """
+    plant_port, *ports = free_udp_ports(1 + 2 * links)
+    ground_ports, local_ports = ports[:links], ports[links:]
+    config = tmp_path / "calm.toml"
+    config.write_text(dump_config(with_overrides(PlantConfig(), {"disturbance.enabled": False})))
+    stats, truth = tmp_path / "fc_stats.json", tmp_path / "truth.npy"
+    fc_args = ["--bind", HOST, "--plant-port", str(plant_port)]
+    for port, local in zip(ground_ports, local_ports, strict=True):
+        fc_args += ["--gcs", f"{HOST}:{port}@{local}"]
+    fc_args += ["--tlog", str(tmp_path / "fc.tlog"), "--stats", str(stats)]
+    if params:
+        param_file = tmp_path / "params.toml"
+        param_file.write_text(tomli_w.dumps(params))
+        fc_args += ["--param-file", str(param_file)]
+    plant_args = ["--fc", f"{HOST}:{plant_port}", "--config", str(config)]
+    plant_args += ["--start", "landed", "--wait-for-fc", "--truth-log", str(truth)]
+    procs: list[subprocess.Popen] = []
+    try:
+        with (tmp_path / "fc_stderr.txt").open("w") as err:
+            procs.append(
+                subprocess.Popen(command("ams-fc", "ams_fc.mavlink_fc") + fc_args, stderr=err)
+            )
+        with (tmp_path / "plant_out.txt").open("w") as out:
+            procs.append(
+                subprocess.Popen(
+                    command("ams-plant", "sim_plant.process") + plant_args,
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                )
+            )
+        yield Sitl(ground_ports, stats, truth, procs[0], procs[1])
+    finally:
+        for proc in reversed(procs):  # the plant first: it would wait for a dead FC
+            stop_process(proc)
+
+
+class ArmCompanion(threading.Thread):
+    """A pymavlink client on its own FC link: streams a constant ``ARM_SP`` (which MAVSDK
+    and MAVProxy cannot send) and records the FC's HEARTBEATs (armed flag, custom mode).
+
+    It listens where the FC sends and answers from that socket, as a GCS does, so it never
+    takes over the link of the tool under test.
+    """
+
+    def __init__(self, port: int, joints: tuple[float, float], rate_hz: float = 20.0) -> None:
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:{HOST}:{port}", source_system=246, source_component=190
         )
-        log.close()
+        self.joints = joints
+        self.period_s = 1.0 / rate_hz
+        self.stop = threading.Event()
+        self.heartbeats: list[tuple[float, bool, int]] = []  # (wall time, armed, custom_mode)
 
-    def __enter__(self) -> SitlStack:
-        calm = self.tmp / "calm.toml"
-        calm.write_text(dump_config(with_overrides(PlantConfig(), {"disturbance.enabled": False})))
-        self._start("fc", [
-            "ams_fc.mavlink_fc", "--bind", HOST, "--plant-port", str(self.plant_port),
-            "--gcs", f"{HOST}:{self.ground_port}@{self.local_port}",
-            "--gcs", f"{HOST}:{free_udp_ports(1)[0]}@{self.gcs_local}",
-            "--tlog", str(self.tmp / "fc.tlog"), "--stats", str(self.tmp / "fc_stats.json"),
-        ])  # fmt: skip
-        self._start("plant", [
-            "sim_plant.process", "--fc", f"{HOST}:{self.plant_port}", "--config", str(calm),
-            "--start", "landed", "--duration", str(self.duration), "--truth-log", str(self.truth),
-            *self.plant_args,
-        ])  # fmt: skip
+    def run(self) -> None:
+        next_send = 0.0
+        while not self.stop.is_set():
+            msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=self.period_s)
+            if msg is not None and msg.get_srcSystem() == 1:
+                armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.heartbeats.append((time.monotonic(), armed, int(msg.custom_mode)))
+            now = time.monotonic()
+            if self.heartbeats and now >= next_send:  # the FC's address is known from here on
+                next_send = now + self.period_s
+                self.conn.mav.send(encode_arm_setpoint(0, self.joints, (0.0, 0.0), (0.0, 0.0)))
+        self.conn.close()
+
+    def wait_armed(self, armed: bool, timeout: float) -> float:
+        """Wall seconds until a HEARTBEAT with this armed state (AssertionError after
+        ``timeout``)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if any(a == armed for t, a, _ in list(self.heartbeats) if t >= t0):
+                return time.monotonic() - t0
+            time.sleep(0.05)
+        raise AssertionError(f"no HEARTBEAT with armed={armed} within {timeout} s")
+
+    def __enter__(self) -> ArmCompanion:
+        self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for p in self.procs:
-            p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        self.stop.set()
+        self.join(timeout=5.0)

@@ -103,7 +103,8 @@ def test_take_off_from_the_ground_and_hover_with_the_arm_hanging():
             fw.push(measurement(s, config.sensors))
         fw.advance_to(t)
         if t == 1_000_000:
-            assert fw.commander.arm(t)[0] and fw.commander.set_mode(FlightMode.OFFBOARD, t)[0]
+            assert fw.commander.arm(t).accepted
+            assert fw.commander.set_mode(FlightMode.OFFBOARD, t).accepted
         out = fw.topics.actuator_outputs.latest
         samples = plant.step(RotorCommand(out.rotor_speeds, out.joint_torques))
         q.append(plant.state[0:8].copy())

@@ -222,7 +222,7 @@ def fly(
         _join_in_flight(c)
     else:
         _arm_and_switch(c)
-    c.log(f"OFFBOARD at vehicle time {c.t_start_ms / 1000:.3f} s; flying {duration:g} s")
+    c.log(f"OFFBOARD accepted at vehicle time {c.t_start_ms / 1000:.3f} s; flying {duration:g} s")
     _fly_scenario(c, duration)
     c.summary.flown_s = c.scenario_time(c.time_ms or 0)
     c.summary.vehicle_end_ms = c.time_ms

@@ -80,7 +80,8 @@ class PoseNoiseConfig:
 
     position_sigma: float = 0.001  # m
     attitude_sigma: float = math.radians(0.1)  # rad
-    reset_after_rejections: int = 10  # 0.1 s at 100 Hz
+    # after the health monitor's `rejecting:pose` flag (10 in a row): flagged, then reset
+    reset_after_rejections: int = 20  # 0.2 s at 100 Hz
 
     def __post_init__(self) -> None:
         require_positive(self.position_sigma, "position_sigma")
