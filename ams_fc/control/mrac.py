@@ -43,6 +43,7 @@ inversion of the thrust direction b₃ = u/‖u‖ for the given ψ*.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -138,7 +139,7 @@ def desired_attitude(
 ) -> np.ndarray:
     """[φ_d θ_d ψ*] that point the thrust along u (eq. (33) or its exact inversion)."""
     cp, sp = np.cos(yaw), np.sin(yaw)
-    norm = max(float(np.linalg.norm(u)), 1e-6)
+    norm = max(math.sqrt(u.dot(u)), 1e-6)  # np.linalg.norm's own formula
     if method == "small_angle":
         # eq. (33): [θ_d, φ_d] = (1/U₁) [[cψ, sψ], [sψ, −cψ]] [u₁, u₂], U₁ = ‖u‖
         theta = (cp * u[0] + sp * u[1]) / norm
@@ -147,9 +148,14 @@ def desired_attitude(
         # R e₃ = b₃ with R = Rz(ψ) Ry(θ) Rx(φ): rotate b₃ by −ψ, then read off φ and θ.
         b = u / norm
         bx, by = cp * b[0] + sp * b[1], -sp * b[0] + cp * b[1]
-        phi = np.arcsin(np.clip(-by, -1.0, 1.0))
+        phi = np.arcsin(_clip(-by, 1.0))
         theta = np.arctan2(bx, b[2])
-    return np.array([np.clip(phi, -max_tilt, max_tilt), np.clip(theta, -max_tilt, max_tilt), yaw])
+    return np.array([_clip(phi, max_tilt), _clip(theta, max_tilt), yaw])
+
+
+def _clip(x: float, limit: float) -> float:
+    """np.clip(x, −limit, limit) for a scalar (NaN stays NaN), without its ~5 µs of overhead."""
+    return min(max(x, -limit), limit)
 
 
 @njit(cache=True)  # also a step of the inner loop's compiled law
@@ -184,6 +190,18 @@ class MracController:
         self._K_x_radius = c.gain_radius * (np.abs(d.K_x) + c.gain_floor)
         self._K_r_radius = c.gain_radius * (np.abs(d.K_r) + c.gain_floor)
         self._max_tilt = np.deg2rad(c.max_tilt_deg)
+        lim = c.disturbance_max
+        # What _mrac_step reads besides the state, as one tuple (one argument to unbox).
+        self._kernel_constants = (
+            d.F_m[3:6].copy(), d.G_m[3:6].copy(), self._PG,
+            np.ascontiguousarray(self._Ad), np.ascontiguousarray(self._Bd),
+            d.K_x, d.K_r, self._gravity_comp,
+            d.K_x - self._K_x_radius, d.K_x + self._K_x_radius,
+            d.K_r - self._K_r_radius, d.K_r + self._K_r_radius,
+            self._gravity_comp - lim, self._gravity_comp + lim,
+            (float(c.Gamma_x), float(c.Gamma_r), float(c.Gamma_d)),
+            (float(c.sigma_x), float(c.sigma_r), float(c.sigma_D)),
+        )  # fmt: skip
         self.reset()
 
     def reset(self) -> None:
@@ -210,34 +228,48 @@ class MracController:
         tilt the thrust the wrong way — up to backwards at 180°. ``adapt=False`` holds the
         estimates (the reference model still runs).
         """
-        c, d = self.config, self.design
+        c = self.config
         if self.X_m is None:
             self.X_m = X.copy()
-        e = X - self.X_m
-        u = self.K_x_hat.T @ X + self.K_r_hat.T @ r + self.D_hat  # eq. (28)
-        accel_ref = d.F_m[3:6] @ self.X_m + d.G_m[3:6] @ r
-
-        ePG = e @ self._PG  # eᵀ P G_n, (3,)
-        en = float(np.linalg.norm(e))
-        leak_to_nominal = c.leak_to == "nominal"
-        K_x, K_r, D = (
-            e_modification_step(estimate, gradient, en, gamma, sigma,
-                                anchor if leak_to_nominal else 0.0, self.dt)
-            for estimate, gradient, gamma, sigma, anchor in (
-                (self.K_x_hat, np.outer(X, ePG), c.Gamma_x, c.sigma_x, d.K_x),  # eq. (29)
-                (self.K_r_hat, np.outer(r, ePG), c.Gamma_r, c.sigma_r, d.K_r),  # eq. (30)
-                (self.D_hat, ePG, c.Gamma_d, c.sigma_D, self._gravity_comp),  # eq. (31)
-            )
+        u, accel_ref, e, K_x, K_r, D, self.X_m = _mrac_step(
+            X, r, self.X_m, self.K_x_hat, self.K_r_hat, self.D_hat, self._kernel_constants,
+            c.leak_to == "nominal", bool(adapt), self.dt,
         )  # fmt: skip
-        if adapt:  # projection onto the boxes around the nominal design
-            self.K_x_hat = np.clip(K_x, d.K_x - self._K_x_radius, d.K_x + self._K_x_radius)
-            self.K_r_hat = np.clip(K_r, d.K_r - self._K_r_radius, d.K_r + self._K_r_radius)
-            lim = c.disturbance_max
-            self.D_hat = np.clip(D, self._gravity_comp - lim, self._gravity_comp + lim)
-
-        self.X_m = self._Ad @ self.X_m + self._Bd @ r
+        self.K_x_hat, self.K_r_hat, self.D_hat = K_x, K_r, D
         euler_d = desired_attitude(
             u, yaw if yaw_now is None else yaw_now, c.attitude, self._max_tilt
         )
         euler_d[2] = yaw
         return MracOutput(force=u, euler_d=euler_d, accel_ref=accel_ref, error=e)
+
+
+@njit(cache=True)
+def _mrac_step(X, r, X_m, K_x_hat, K_r_hat, D_hat, constants, leak_to_nominal, adapt, dt):
+    """Eqs. (28)–(31) with the projection, and one step of the reference model; returns
+    (u, the reference acceleration, e, K̂_x⁺, K̂_r⁺, D̂⁺, X_m⁺) (the estimates unchanged
+    unless ``adapt``).
+
+    Compiled because at 100 Hz its few dozen small products were numpy's per-call
+    overhead; ``@`` is the same BLAS, ‖e‖ is √(e·e) as np.linalg.norm computes it.
+    """
+    (F_m_v, G_m_v, PG, Ad, Bd, K_x0, K_r0, D0, K_x_lo, K_x_hi, K_r_lo, K_r_hi, D_lo, D_hi,
+     gammas, sigmas) = constants  # fmt: skip
+    e = X - X_m
+    u = K_x_hat.T @ X + K_r_hat.T @ r + D_hat  # eq. (28)
+    accel_ref = F_m_v @ X_m + G_m_v @ r
+    if adapt:
+        ePG = e @ PG  # eᵀ P G_n, (3,)
+        en = np.sqrt(np.dot(e, e))
+        # the leakage's target: the nominal design, or zero as printed
+        if leak_to_nominal:
+            a_x, a_r, a_d = K_x0, K_r0, D0
+        else:
+            a_x, a_r, a_d = np.zeros_like(K_x0), np.zeros_like(K_r0), np.zeros_like(D0)
+        K_x = e_modification_step(K_x_hat, np.outer(X, ePG), en, gammas[0], sigmas[0], a_x, dt)
+        K_r = e_modification_step(K_r_hat, np.outer(r, ePG), en, gammas[1], sigmas[1], a_r, dt)
+        D = e_modification_step(D_hat, ePG, en, gammas[2], sigmas[2], a_d, dt)
+        # projection onto the boxes around the nominal design
+        K_x_hat = np.clip(K_x, K_x_lo, K_x_hi)
+        K_r_hat = np.clip(K_r, K_r_lo, K_r_hi)
+        D_hat = np.clip(D, D_lo, D_hi)
+    return u, accel_ref, e, K_x_hat, K_r_hat, D_hat, Ad @ X_m + Bd @ r
