@@ -22,9 +22,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 T = TypeVar("T")
 
 __all__ = [
+    "all_finite",
     "from_mapping",
     "load_toml",
     "require",
@@ -39,6 +42,16 @@ def require(condition: bool, field: str, message: str) -> None:
     """Raise ``ValueError("field: message")`` unless ``condition`` holds."""
     if not condition:
         raise ValueError(f"{field}: {message}")
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """``np.isfinite(arr).all()`` for the short vectors checked at every step or tick.
+
+    A sum is finite only if every term is (inf and NaN propagate), so the elementwise test
+    is needed only when it is not (a bad value, or finite ones that overflow the sum); the
+    Python sum of a short vector costs a fraction of numpy's two calls.
+    """
+    return math.isfinite(sum(arr.tolist())) or bool(np.isfinite(arr).all())
 
 
 def require_finite(value: float | tuple[float, ...], field: str) -> None:

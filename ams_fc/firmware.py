@@ -239,5 +239,6 @@ class Firmware:
             mixed = self.mixer.mix(wrench.thrust, wrench.moments)
             speeds, saturated = mixed.rotor_speeds, mixed.saturated
             lim = self.vehicle.joint_torque_limit
-            torques = np.clip(wrench.joint_torques, -lim, lim)
+            # np.clip's value, without its wrapper's overhead (this runs at 500 Hz)
+            torques = np.minimum(np.maximum(wrench.joint_torques, -lim), lim)
         self.topics.actuator_outputs.publish(ActuatorOutputs(now_us, speeds, torques, saturated))

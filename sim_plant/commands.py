@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RotorCommand", "WrenchCommand", "all_finite", "as_vector"]
+from ams_common.typed_config import all_finite
+
+__all__ = ["RotorCommand", "WrenchCommand", "as_vector"]
 
 
 def as_vector(name: str, value: object, n: int) -> np.ndarray:
@@ -18,16 +19,6 @@ def as_vector(name: str, value: object, n: int) -> np.ndarray:
     if not all_finite(arr):
         raise ValueError(f"{name}: must be finite, got {arr}")
     return arr
-
-
-def all_finite(arr: np.ndarray) -> bool:
-    """``np.isfinite(arr).all()`` for the short vectors checked every physics step.
-
-    A sum is finite only if every term is (inf and NaN propagate), so the elementwise test
-    is needed only when it is not (a bad value, or finite ones that overflow the sum); the
-    Python sum of a short vector costs a fraction of numpy's two calls.
-    """
-    return math.isfinite(sum(arr.tolist())) or bool(np.isfinite(arr).all())
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,8 +21,9 @@ import numpy as np
 from numba import njit
 
 from ams_common import rigid_body as rb
+from ams_common.typed_config import all_finite
 from ams_common.vehicle import VehicleParams
-from sim_plant.commands import RotorCommand, WrenchCommand, all_finite, as_vector
+from sim_plant.commands import RotorCommand, WrenchCommand, as_vector
 from sim_plant.config import PlantConfig
 from sim_plant.contact import lowest_foot_height, new_anchors
 from sim_plant.integrator import (

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
@@ -67,7 +68,7 @@ class _CircleScenario:
         require_positive(self.payload_mass, "payload_mass", allow_zero=True)
         require_positive(self.payload_time, "payload_time", allow_zero=True)
 
-    @property
+    @cached_property  # the reference is evaluated every physics step for the scoring
     def timing(self) -> CircleTiming:
         return CircleTiming(self.period, self.laps, self.ramp)
 
@@ -103,18 +104,32 @@ class VehicleCircle(_CircleScenario):
     def initial_position(self) -> np.ndarray:
         return np.array(self.start_position)
 
+    @cached_property
+    def _constant_arrays(self) -> tuple[np.ndarray, ...]:
+        """(ζ_d, 0 (2,), start, climb − start, centre): what every reference shares, built
+        once (the reference runs every physics step) and read-only, since references are
+        values that their users keep."""
+        arrays = (
+            np.deg2rad(self.joints_deg),
+            np.zeros(2),
+            np.array(self.start_position),
+            np.array(self.climb_to) - np.array(self.start_position),
+            np.array(self.circle_centre),
+        )
+        for a in arrays:
+            a.setflags(write=False)
+        return arrays
+
     def reference(self, t: float, vehicle: VehicleParams) -> Reference:
-        joints = np.deg2rad(self.joints_deg)
-        zero2 = np.zeros(2)
+        joints, zero2, a, b_minus_a, c = self._constant_arrays
         if t < self.climb_duration:
             s, ds, dds = quintic(t, self.climb_duration)
-            a, b = np.array(self.start_position), np.array(self.climb_to)
             return Reference(
-                a + s * (b - a), ds * (b - a), dds * (b - a), joints, zero2, zero2, self.yaw
+                a + s * b_minus_a, ds * b_minus_a, dds * b_minus_a, joints, zero2, zero2, self.yaw
             )
         phi, dphi, ddphi = ramped_phase(t - self.climb_duration, self.timing)
         # Start at the lowest point, moving towards +X: p = c + R (sin φ, 0, −cos φ).
-        R, c = self.circle_radius, np.array(self.circle_centre)
+        R = self.circle_radius
         s, co = np.sin(phi), np.cos(phi)
         pos = c + R * np.array([s, 0.0, -co])
         vel = R * np.array([co, 0.0, s]) * dphi

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ams_common.typed_config import require
+from ams_common.typed_config import all_finite, require
 from ams_common.vehicle import VehicleParams, allocation_matrix
 
 __all__ = ["Mixer", "MixerConfig", "MixerResult"]
@@ -130,7 +130,7 @@ class Mixer:
         m = np.asarray(moments, dtype=np.float64)
         if m.shape != (3,):
             raise ValueError(f"moments: expected shape (3,), got {m.shape}")
-        if not np.isfinite(m).all():
+        if not all_finite(m):
             raise ValueError(f"moments: must be finite, got {m!r}")
         omega, thrusts, wrench, saturated = _mix_kernel(
             float(thrust),
