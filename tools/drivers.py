@@ -10,13 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from ams_common import rigid_body as rb
 from ams_fc import topics
 from sim_plant import sensors
 from sim_plant.sensors import SensorProfile, pressure_to_altitude
 from sim_plant.state import TruthSample
+from tools.linalg import solve
 
 __all__ = ["PaperStateSource", "measurement"]
 
@@ -41,12 +41,6 @@ def measurement(sample: sensors.Sample, profile: SensorProfile) -> topics.Measur
         case sensors.EncoderSample():
             return topics.EncoderMeasurement(t, np.array(sample.angles))
     raise TypeError(f"sample: not a sensor sample: {sample!r}")
-
-
-@njit(cache=True)  # at 500 Hz: numpy's solve has ~15 µs of overhead on a 3×3
-def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.linalg.solve(A, b) (the same LAPACK gesv, so the same result)."""
-    return np.linalg.solve(A, b)
 
 
 @dataclass
@@ -80,7 +74,7 @@ class PaperStateSource:
             position=q[0:3] + rng.normal(0.0, pos_sigma, 3),
             velocity=truth.qd[0:3].copy(),
             euler=euler,
-            euler_rates=_solve(W, omega),
+            euler_rates=solve(W, omega),
             omega_body=omega,
             joint_angles=joints,
             joint_rates=truth.qd[6:8].copy(),

@@ -106,22 +106,21 @@ class VehicleCircle(_CircleScenario):
 
     @cached_property
     def _constant_arrays(self) -> tuple[np.ndarray, ...]:
-        """(ζ_d, 0 (2,), start, climb − start, centre): what every reference shares, built
-        once (the reference runs every physics step) and read-only, since references are
-        values that their users keep."""
+        """(ζ_d, 0 (2,), start, climb − start): what every reference shares, built once
+        (the reference runs every physics step) and read-only, since references are values
+        that their users keep."""
         arrays = (
             np.deg2rad(self.joints_deg),
             np.zeros(2),
             np.array(self.start_position),
             np.array(self.climb_to) - np.array(self.start_position),
-            np.array(self.circle_centre),
         )
         for a in arrays:
             a.setflags(write=False)
         return arrays
 
     def reference(self, t: float, vehicle: VehicleParams) -> Reference:
-        joints, zero2, a, b_minus_a, c = self._constant_arrays
+        joints, zero2, a, b_minus_a = self._constant_arrays
         if t < self.climb_duration:
             s, ds, dds = quintic(t, self.climb_duration)
             return Reference(
@@ -129,11 +128,18 @@ class VehicleCircle(_CircleScenario):
             )
         phi, dphi, ddphi = ramped_phase(t - self.climb_duration, self.timing)
         # Start at the lowest point, moving towards +X: p = c + R (sin φ, 0, −cos φ).
-        R = self.circle_radius
+        R, (cx, cy, cz) = self.circle_radius, self.circle_centre
         s, co = np.sin(phi), np.cos(phi)
-        pos = c + R * np.array([s, 0.0, -co])
-        vel = R * np.array([co, 0.0, s]) * dphi
-        acc = R * (np.array([-s, 0.0, co]) * dphi**2 + np.array([co, 0.0, s]) * ddphi)
+        dphi2 = dphi**2
+        # c + R (s, 0, −co) and its derivatives R (co, 0, s) φ̇ and R ((−s, 0, co) φ̇² +
+        # (co, 0, s) φ̈), written per component: on 3-vectors numpy's per-operation cost
+        # was most of this, and it runs every physics step. Same operations, same values.
+        pos = np.array([cx + R * s, cy + R * 0.0, cz + R * -co])
+        vel = np.array([R * co * dphi, R * 0.0 * dphi, R * s * dphi])
+        acc = np.array([
+            R * (-s * dphi2 + co * ddphi), R * (0.0 * dphi2 + 0.0 * ddphi),
+            R * (co * dphi2 + s * ddphi),
+        ])  # fmt: skip
         return Reference(pos, vel, acc, joints, zero2, zero2, self.yaw)
 
 

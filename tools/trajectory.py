@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tools.linalg import solve
+
 __all__ = [
     "CircleTiming",
     "Reference",
@@ -136,7 +138,7 @@ def ee_circle_joint_reference(
     ddp = radius * (np.array([-s, c]) * dphi**2 + np.array([c, s]) * ddphi)
     zeta = planar_ik(p[0], p[1], L1, L2)
     J = _tip_jacobian(zeta, L1, L2)
-    zeta_dot = np.linalg.solve(J, dp)
+    zeta_dot = solve(J, dp)
     a1d, a12d = zeta_dot[0], zeta_dot[0] + zeta_dot[1]
     a1, a12 = zeta[0], zeta[0] + zeta[1]
     # J̇ ζ̇: differentiate each column along the motion
@@ -146,5 +148,5 @@ def ee_circle_joint_reference(
             L1 * np.cos(a1) * a1d * zeta_dot[0] + L2 * np.cos(a12) * a12d * a12d,
         ]
     )
-    zeta_ddot = np.linalg.solve(J, ddp - Jdot_zd)
+    zeta_ddot = solve(J, ddp - Jdot_zd)
     return zeta, zeta_dot, zeta_ddot
