@@ -63,15 +63,19 @@ class PaperStateSource:
         pos_sigma = p.mocap.position_noise if p.mocap is not None else 0.0
         att_sigma = np.deg2rad(p.mocap.attitude_noise_deg) if p.mocap is not None else 0.0
         q = truth.q
-        euler = q[3:6] + rng.normal(0.0, att_sigma, 3)
-        omega = truth.omega_body + rng.normal(0.0, p.imu.gyro_noise, 3)
+        # One draw of the eleven normals, in the order four draws took them (attitude, gyro,
+        # encoders, position), each scaled as Generator.normal(0, σ) scales: 0 + σ z. The
+        # same stream and the same values, for a quarter of the calls (this runs at 500 Hz).
+        z = rng.standard_normal(11)
+        euler = q[3:6] + (0.0 + att_sigma * z[0:3])
+        omega = truth.omega_body + (0.0 + p.imu.gyro_noise * z[3:6])
         step = p.encoders.step_rad
-        joints = q[6:8] + rng.normal(0.0, np.deg2rad(p.encoders.noise_deg), 2)
+        joints = q[6:8] + (0.0 + np.deg2rad(p.encoders.noise_deg) * z[6:8])
         joints = np.round(joints / step) * step
         W = rb.body_rate_matrix(euler[0], euler[1])
         return topics.VehicleState(
             t_us=truth.t_us,
-            position=q[0:3] + rng.normal(0.0, pos_sigma, 3),
+            position=q[0:3] + (0.0 + pos_sigma * z[8:11]),
             velocity=truth.qd[0:3].copy(),
             euler=euler,
             euler_rates=solve(W, omega),
