@@ -59,6 +59,17 @@ def require_finite(value: float | tuple[float, ...], field: str) -> None:
     require(all(math.isfinite(v) for v in values), field, f"must be finite, got {value!r}")
 
 
+def require_count(value: object, field: str, low: int = 1, high: int | None = None) -> None:
+    """An int (not a bool) in [low, high] (no upper bound if ``high`` is None)."""
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    ok = ok and low <= value and (high is None or value <= high)  # type: ignore[operator]
+    if high is not None:
+        what = f"an integer in [{low}, {high}]"
+    else:
+        what = "a positive integer" if low == 1 else f"an integer ≥ {low}"
+    require(ok, field, f"must be {what}, got {value!r}")
+
+
 def require_positive(
     value: float | tuple[float, ...], field: str, *, allow_zero: bool = False
 ) -> None:

@@ -34,7 +34,7 @@ from typing import Literal, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["LinkStats", "MessageSink", "PeerPolicy", "UdpEndpoint"]
+__all__ = ["LinkStats", "MessageSink", "PeerPolicy", "UdpEndpoint", "free_udp_ports"]
 
 PeerPolicy = Literal["first", "latest", "fixed"]
 Address = tuple[str, int]
@@ -42,6 +42,18 @@ Address = tuple[str, int]
 _MAX_DATAGRAM = 65_535
 _RCVBUF_BYTES = 1 << 20  # room for bursts: a lockstep peer that fell behind catches up
 _DRAIN_LIMIT = 1_000  # datagrams per recv() call at most, so one call cannot starve a loop
+
+
+def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """n distinct free UDP ports on ``host`` (held open together so that they differ)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind((host, 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 class MessageSink(Protocol):

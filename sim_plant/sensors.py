@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ams_common.typed_config import require, require_finite, require_positive
+from ams_common.typed_config import require, require_count, require_finite, require_positive
 from mavlink_bridge.geodesy import (
     EARTH_RADIUS_M,
     geodetic_to_local,
@@ -256,13 +256,7 @@ class EncoderConfig:
 
     def __post_init__(self) -> None:
         _check_rate(self.rate_hz)
-        require(
-            isinstance(self.bits, int)
-            and not isinstance(self.bits, bool)
-            and 1 <= self.bits <= _MAX_ENCODER_BITS,
-            "bits",
-            f"must be an integer in [1, {_MAX_ENCODER_BITS}], got {self.bits!r}",
-        )
+        require_count(self.bits, "bits", 1, _MAX_ENCODER_BITS)
         require_positive(self.noise_deg, "noise_deg", allow_zero=True)
 
     @property

@@ -23,21 +23,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.typed_config import with_overrides
 from mavlink_bridge.arm import encode_arm_setpoint
+from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import PlantConfig, dump_config
+from tools.sitl_mavlink import stop_process
 
 HOST = "127.0.0.1"
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """n distinct free UDP ports on 127.0.0.1."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind((HOST, 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 # Elementary rotations written out by hand: an independent reference for the code's own.
@@ -67,17 +57,6 @@ def command(name: str, module: str) -> list[str]:
     """The installed console script, else ``python -m module``."""
     exe = shutil.which(name)
     return [exe] if exe else [sys.executable, "-m", module]
-
-
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    """SIGTERM (the processes write their logs on it), SIGKILL if that is not enough."""
-    if proc.poll() is None:
-        proc.terminate()
-    try:
-        proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=timeout)
 
 
 @dataclass

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -35,28 +34,28 @@ import numpy as np
 from tqdm import tqdm
 
 from ams_fc.flight_log import attitude_setpoints
+from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import dump_config
 from tools.metrics import ErrorLog
 from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import load_scenario
 
-__all__ = ["run_mavlink"]
+__all__ = ["run_mavlink", "stop_process"]
 
 _START_TIMEOUT_S = 60.0  # wall seconds for the processes to find each other
 _STALL_TIMEOUT_S = 30.0  # wall seconds without simulated progress
 _POLL_S = 0.2
 
 
-def _free_udp_ports(n: int) -> list[int]:
-    """n distinct free UDP ports on 127.0.0.1 (held open together so they differ)."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGTERM (the processes write their logs on it), SIGKILL if that is not enough."""
+    if proc.poll() is None:
+        proc.terminate()
     try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=timeout)
 
 
 def _csv(values: np.ndarray) -> str:
@@ -109,15 +108,7 @@ class _Children:
         return lines[-1] if lines else "(no output)"
 
     def stop(self, name: str, timeout: float = 10.0) -> None:
-        """SIGTERM (the processes flush their logs on it), then SIGKILL."""
-        proc = self.procs[name]
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(self.procs[name], timeout)
 
     def close(self) -> None:
         for name in self.procs:
@@ -149,7 +140,7 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
     out.mkdir(parents=True, exist_ok=True)
     (out / "plant.toml").write_text(dump_config(config), encoding="utf-8")
     truth_path, setpoint_path = out / "truth.npy", out / "setpoints.npy"
-    plant_port, ground_port, ground_local, gcs_local = _free_udp_ports(4)
+    plant_port, ground_port, ground_local, gcs_local = free_udp_ports(4)
 
     children = _Children(out)
     wall = time.perf_counter()

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ams_common.typed_config import require, require_finite, require_positive
+from ams_common.typed_config import require, require_count, require_finite, require_positive
 
 __all__ = [
     "ArmConfig",
@@ -86,13 +86,7 @@ class PoseNoiseConfig:
     def __post_init__(self) -> None:
         require_positive(self.position_sigma, "position_sigma")
         require_positive(self.attitude_sigma, "attitude_sigma")
-        require(
-            isinstance(self.reset_after_rejections, int)
-            and not isinstance(self.reset_after_rejections, bool)
-            and self.reset_after_rejections >= 1,
-            "reset_after_rejections",
-            f"must be a positive integer, got {self.reset_after_rejections!r}",
-        )
+        require_count(self.reset_after_rejections, "reset_after_rejections")
 
 
 @dataclass(frozen=True)
@@ -177,22 +171,10 @@ class ArmConfig:
     reinit_after_rejections: int = 10
 
     def __post_init__(self) -> None:
-        require(
-            isinstance(self.encoder_bits, int)
-            and not isinstance(self.encoder_bits, bool)
-            and 1 <= self.encoder_bits <= 32,
-            "encoder_bits",
-            f"must be an integer in [1, 32], got {self.encoder_bits!r}",
-        )
+        require_count(self.encoder_bits, "encoder_bits", 1, 32)
         require_positive(self.encoder_sigma, "encoder_sigma", allow_zero=True)
         require_positive(self.accel_density, "accel_density")
-        require(
-            isinstance(self.reinit_after_rejections, int)
-            and not isinstance(self.reinit_after_rejections, bool)
-            and self.reinit_after_rejections >= 1,
-            "reinit_after_rejections",
-            f"must be a positive integer, got {self.reinit_after_rejections!r}",
-        )
+        require_count(self.reinit_after_rejections, "reinit_after_rejections")
 
     @property
     def encoder_step(self) -> float:
@@ -234,13 +216,7 @@ class HealthConfig:
             "position_sigma_max", "attitude_sigma_max", "covariance_sigma_limit",
         ):  # fmt: skip
             require_positive(getattr(self, name), name)
-        require(
-            isinstance(self.max_consecutive_rejections, int)
-            and not isinstance(self.max_consecutive_rejections, bool)
-            and self.max_consecutive_rejections >= 1,
-            "max_consecutive_rejections",
-            f"must be a positive integer, got {self.max_consecutive_rejections!r}",
-        )
+        require_count(self.max_consecutive_rejections, "max_consecutive_rejections")
 
 
 @dataclass(frozen=True)
