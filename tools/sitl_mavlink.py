@@ -33,12 +33,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ams_common.vehicle import VehicleParams
 from ams_fc.flight_log import attitude_setpoints
 from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import dump_config
 from tools.metrics import ErrorLog
 from tools.run_spec import RunSpec, plant_config, run_metrics
-from tools.scenario import load_scenario
+from tools.scenario import Scenario, load_scenario
 
 __all__ = ["run_mavlink", "stop_process"]
 
@@ -218,19 +219,25 @@ def _wait_for_plant(
         raise RuntimeError(f"plant stopped after {rows} of {steps} steps")
 
 
-def _score(scenario, vehicle, truth: np.ndarray, setpoint_rows: np.ndarray, end_us: int):
+def _score(
+    scenario: Scenario,
+    vehicle: VehicleParams,
+    truth: np.ndarray,
+    setpoint_rows: np.ndarray,
+    end_us: int,
+) -> ErrorLog:
     """The in-process runner's errors from the logs: the state after each step, against
     the reference then and the attitude command the firmware held over that step."""
     log = ErrorLog(vehicle)
     commands = attitude_setpoints(setpoint_rows)
-    times = np.array([c.t_us for c in commands], dtype=np.int64)
     t_steps = truth["t_us"]
+    # The command the firmware held over the step [t_{k-1}, t_k): published by t_{k-1}.
+    held = np.searchsorted(setpoint_rows["t_us"], t_steps[:-1], side="right") - 1
     for k in range(1, len(truth)):
         t_us = int(t_steps[k])
         if t_us > end_us:
             break
-        # The command the firmware held over the step [t_{k-1}, t_k): published by t_{k-1}.
-        j = int(np.searchsorted(times, t_steps[k - 1], side="right")) - 1
+        j = int(held[k - 1])
         euler_cmd = commands[j].euler_at(t_us)[0] if j >= 0 else np.zeros(3)
         t = t_us * 1e-6
         log.add(

@@ -56,8 +56,9 @@ def ground_alignment(
             attitude_sigma=(0.05, 0.05, 0.05),
             joint_angle_sigma=0.05,
         )
-    return InitialGuess(position=position, joint_angles=_joints(joints), position_sigma=1.0,
-                        joint_angle_sigma=0.05)  # fmt: skip
+    return InitialGuess(
+        position=position, joint_angles=_joints(joints), position_sigma=1.0, joint_angle_sigma=0.05
+    )
 
 
 def in_flight_alignment(pose: PoseMeasurement, joints: np.ndarray) -> InitialGuess:
