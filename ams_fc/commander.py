@@ -22,8 +22,13 @@ Rules (PX4's, with PX4's parameter names in brackets):
   ``arm_enabled``: a vehicle configured not to arm (a bench set-up) is never armed.
 - Takeoff climbs to a given local height, or ``takeoff_altitude`` [MIS_TAKEOFF_ALT] above
   the point where it was commanded (PX4: above home, which PX4 sets at arming).
-- Land descends at ``land_speed`` [MPC_LAND_SPEED]; once landed (slow and still for
-  ``landed_time_s``) the vehicle disarms after ``disarm_after_land_s`` [COM_DISARM_LAND].
+- Land descends at ``land_speed`` [MPC_LAND_SPEED]. Ground contact (PX4's first land
+  detector stage): the vehicle stopped descending while the landing reference went on
+  ``contact_gap`` below it; from then on :attr:`Commander.on_ground` tells the
+  controllers to level and stop pushing sideways (the thrust direction means nothing once
+  the feet carry the weight). Once landed (slow and still for ``landed_time_s``) the
+  vehicle disarms after ``disarm_after_land_s`` [COM_DISARM_LAND]. "Landed" ends when
+  the armed vehicle is in TAKEOFF or OFFBOARD, or moves faster than 3 × ``landed_speed``.
 """
 
 from __future__ import annotations
@@ -103,6 +108,7 @@ class CommanderConfig:
     takeoff_altitude: float = 2.5  # m above the arming point [MIS_TAKEOFF_ALT]
     landed_speed: float = 0.1  # m/s: slower than this counts as still
     landed_time_s: float = 1.0
+    contact_gap: float = 0.1  # m, see the module's rules
     disarm_after_land_s: float = 2.0  # [COM_DISARM_LAND]
     arm_enabled: bool = True  # False: this vehicle must not arm (bench, HIL set-up)
 
@@ -115,6 +121,7 @@ class CommanderConfig:
             "takeoff_altitude",
             "landed_speed",
             "landed_time_s",
+            "contact_gap",
         ):
             require_positive(getattr(self, name), name)  # fmt: skip
         require_positive(self.hold_before_land_s, "hold_before_land_s", allow_zero=True)
@@ -127,6 +134,7 @@ class Commander:
         self.armed = False
         self.mode = FlightMode.POSCTL
         self.landed = True
+        self.ground_contact = False
         self.events: list[str] = []  # announcements (STATUSTEXT) not yet sent
         self._offboard_sp: TrajectorySetpoint | None = None
         self._sp_times: list[int] = []
@@ -137,6 +145,12 @@ class Commander:
         self._failsafe = False
         self._last_state: VehicleState | None = None
         self._takeoff_z: float | None = None  # the takeoff's target height, local NWU z
+        self._land_z: float | None = None  # the landing reference's height, local NWU z
+
+    @property
+    def on_ground(self) -> bool:
+        """Landed, or touching down: the controllers level and their adaptation holds."""
+        return self.landed or self.ground_contact
 
     # -- commands ------------------------------------------------------------------------
     def arm(self, now_us: int, force: bool = False) -> Answer:
@@ -225,7 +239,7 @@ class Commander:
         hold = self._hold_setpoint(now_us, state)
         t = (now_us - self._mode_since_us) * 1e-6
         if self.mode is FlightMode.AUTO_LAND:
-            z = hold.position[2] - c.land_speed * t
+            self._land_z = z = hold.position[2] - c.land_speed * t
             return _moved(hold, now_us, z, -c.land_speed)
         if self.mode is FlightMode.AUTO_TAKEOFF:
             target = self._takeoff_z
@@ -246,6 +260,7 @@ class Commander:
         self.mode = mode
         self._mode_since_us = now_us
         self._hold = None  # re-anchored at the state when next asked
+        self._land_z = None
         self._takeoff_z = None  # a takeoff sets its own target after entering
 
     def _hold_setpoint(self, now_us: int, state: VehicleState) -> TrajectorySetpoint:
@@ -256,7 +271,7 @@ class Commander:
             self._hold = TrajectorySetpoint(
                 t_us=now_us, position=state.position.copy(), velocity=np.zeros(3),
                 acceleration=np.zeros(3), yaw=float(state.euler[2]), joint_angles=joints.copy(),
-                joint_rates=np.zeros(2), joint_accelerations=np.zeros(2),
+                joint_rates=np.zeros(2), joint_accelerations=np.zeros(2), position_only=True,
             )  # fmt: skip
         return self._hold
 
@@ -275,8 +290,18 @@ class Commander:
             )
         else:
             self._still_since_us = None
+        self.ground_contact = (
+            self.armed
+            and self._land_z is not None
+            and abs(float(state.velocity[2])) < c.landed_speed
+            and state.position[2] - self._land_z > c.contact_gap
+        )
         was_landed = self.landed
-        if self.mode in (FlightMode.AUTO_TAKEOFF, FlightMode.OFFBOARD) and self.armed:
+        flying = self.mode in (FlightMode.AUTO_TAKEOFF, FlightMode.OFFBOARD)
+        # Moving faster than 3× the still speed while armed is flight, whatever the mode
+        # (a hold after a lift-off, a landing started in the air).
+        moving = float(np.linalg.norm(state.velocity)) > 3.0 * c.landed_speed
+        if self.armed and (flying or moving):
             self.landed = False
         elif (
             self._still_since_us is not None

@@ -9,7 +9,8 @@ Tasks, in priority order at equal due times (architecture.md rates by default):
 
     estimator  250 Hz   IMU prediction for every queued sample, aiding updates → vehicle_state
     commander  100 Hz   arming, modes, failsafes → trajectory_setpoint (what to fly)
-    outer      100 Hz   MRAC or baseline position loop → attitude_setpoint
+    outer      100 Hz   MRAC or baseline position loop → attitude_setpoint (a position-only
+                        setpoint is first shaped into a limited trajectory, MPC_* limits)
     inner      500 Hz   nonlinear adaptive or baseline attitude + arm loop → wrench_setpoint
     mixer      500 Hz   U₁…U₄ → rotor speeds with desaturation → actuator_outputs
                         (only with ``system.output = "rotors"``)
@@ -38,6 +39,7 @@ from ams_fc.control.command_filter import CommandFilterConfig
 from ams_fc.control.inner_adaptive import InnerLoopConfig
 from ams_fc.control.mixer import Mixer, MixerConfig
 from ams_fc.control.mrac import MracConfig
+from ams_fc.control.setpoint_shaping import SetpointShaper, ShapingConfig
 from ams_fc.estimation.config import EstimatorConfig, InitialGuess
 from ams_fc.estimation.estimator import Estimator
 from ams_fc.params import ParameterStore
@@ -88,11 +90,12 @@ class FirmwareConfig:
     mixer: MixerConfig = field(default_factory=MixerConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     commander: CommanderConfig = field(default_factory=CommanderConfig)
+    shaping: ShapingConfig = field(default_factory=ShapingConfig)
 
 
 PARAM_PREFIXES = {
     "system": "SYS", "mrac": "MRAC", "inner": "NAC", "cmd_filter": "CMDF", "baseline": "BL",
-    "mixer": "MIX", "estimator": "EKF", "commander": "COM",
+    "mixer": "MIX", "estimator": "EKF", "commander": "COM", "shaping": "MPC",
 }  # fmt: skip
 
 
@@ -135,6 +138,7 @@ class Firmware:
         self.commander = Commander(c.commander)
         self.estimator = Estimator(c.estimator)
         self.mixer = Mixer(v, c.mixer)
+        self.shaper = SetpointShaper(c.shaping)
         if c.system.controller == "adaptive":
             self.position_controller = AdaptivePositionController(
                 v, 1.0 / rates.outer_hz, c.mrac, c.cmd_filter
@@ -228,8 +232,14 @@ class Firmware:
     def _outer_task(self, now_us: int) -> None:
         active = self._active()
         if active is None:
+            self.shaper.reset()
             return
-        att = self.position_controller.update(*active, self._dt_outer, self.commander.landed)
+        state, sp = active
+        if sp.position_only:  # a step: fly it as a limited trajectory
+            sp = self.shaper.shape(sp, state, now_us, self._dt_outer)
+        else:
+            self.shaper.reset()
+        att = self.position_controller.update(state, sp, self._dt_outer, self.commander.on_ground)
         self.topics.attitude_setpoint.publish(att)
 
     def _inner_task(self, now_us: int) -> None:
@@ -244,7 +254,7 @@ class Firmware:
         outputs = self.topics.actuator_outputs.latest
         # Adaptation and integrators hold while the mixer saturates or the vehicle is on the
         # ground: the error then measures the actuators' limits or the ground, not the model.
-        hold = self.commander.landed or (outputs is not None and outputs.saturated)
+        hold = self.commander.on_ground or (outputs is not None and outputs.saturated)
         self.topics.wrench_setpoint.publish(
             self.attitude_controller.update(state, att, sp, self._dt_inner, hold)
         )

@@ -149,6 +149,9 @@ class TrajectorySetpoint:
     joint_angles: np.ndarray  # (2,) rad, ζ_d
     joint_rates: np.ndarray  # (2,) rad/s
     joint_accelerations: np.ndarray  # (2,) rad/s²
+    # True when the sender gave a position and nothing of its derivatives (a step): the
+    # firmware then shapes it into a limited trajectory (ams_fc.control.setpoint_shaping).
+    position_only: bool = False
 
     def at(self, t_us: int) -> TrajectorySetpoint:
         """The setpoint carried forward to ``t_us`` along its own derivatives.
@@ -173,6 +176,7 @@ class TrajectorySetpoint:
             joint_angles=joint_angles,
             joint_rates=joint_rates,
             joint_accelerations=self.joint_accelerations,
+            position_only=self.position_only,
         )
 
 

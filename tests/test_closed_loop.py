@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
@@ -72,10 +71,10 @@ def test_adaptive_estimates_stay_bounded_over_300_s_with_disturbance_and_noise()
     assert np.abs(series[:, 1:4] - series[:, 9:12]).max() < 1.0  # never flew away
 
 
-def test_take_off_from_the_ground_and_hover_with_the_arm_hanging():
-    """Firmware fidelity from a landed start, no disturbance: arm, OFFBOARD, climb to 2 m and
-    hover 12 s with ζ_d = 0 — the arm's joint loops must stay quiet on the filtered 12-bit
-    encoders (with the earlier joint gains this went into a limit cycle and lost the arm)."""
+def _fly_from_the_ground(setpoint, duration_s: float, land_at_s: float | None = None):
+    """Firmware fidelity from a landed start, no disturbance: armed in OFFBOARD at 1 s,
+    flying ``setpoint(t_s)`` (position only, streamed at 50 Hz), AUTO_LAND at ``land_at_s``.
+    Returns the plant's q (N, 8) at 1 kHz and the firmware."""
     from ams_common.typed_config import with_overrides
     from ams_fc.commander import FlightMode
     from ams_fc.estimation.alignment import ground_alignment
@@ -91,24 +90,54 @@ def test_take_off_from_the_ground_and_hover_with_the_arm_hanging():
     samples = plant.reset(PlantState.landed(config))
     first = {type(m): m for m in (measurement(s, config.sensors) for s in samples)}
     fw.reset(0, ground_alignment(first[PoseMeasurement], first[EncoderMeasurement].angles))
-    zero = np.zeros(3)
-    hover = TrajectorySetpoint(0, np.array([0.0, 0.0, 2.0]), zero, zero, 0.0, np.zeros(2),
-                               np.zeros(2), np.zeros(2))  # fmt: skip
+    zero2, zero3 = np.zeros(2), np.zeros(3)
+    land_us = None if land_at_s is None else round(land_at_s * 1e6)
     q = []
-    for _ in range(15_000):
+    for _ in range(round(duration_s * 1000)):
         t = plant.t_us
-        if t % 20_000 == 0:
-            fw.push(dataclasses.replace(hover, t_us=t), t)
+        if t % 20_000 == 0 and (land_us is None or t < land_us):
+            position = np.asarray(setpoint(t * 1e-6), float)
+            sp = TrajectorySetpoint(t, position, zero3, zero3, 0.0, zero2, zero2, zero2, True)
+            fw.push(sp, t)
         for s in samples:
             fw.push(measurement(s, config.sensors))
         fw.advance_to(t)
         if t == 1_000_000:
             assert fw.commander.arm(t).accepted
             assert fw.commander.set_mode(FlightMode.OFFBOARD, t).accepted
+        if t == land_us:
+            assert fw.commander.set_mode(FlightMode.AUTO_LAND, t).accepted
         out = fw.topics.actuator_outputs.latest
         samples = plant.step(RotorCommand(out.rotor_speeds, out.joint_torques))
         q.append(plant.state[0:8].copy())
-    hovering = np.array(q[5000:])  # from t = 5 s
+    return np.array(q), fw
+
+
+def test_take_off_from_the_ground_and_hover_with_the_arm_hanging():
+    """Climb to 2 m and hover 12 s with ζ_d = 0 — the arm's joint loops must stay quiet on
+    the filtered 12-bit encoders (with the earlier joint gains this went into a limit cycle
+    and lost the arm)."""
+    q, fw = _fly_from_the_ground(lambda t: (0.0, 0.0, 2.0), duration_s=15.0)
+    hovering = q[5000:]  # from t = 5 s
     assert np.abs(hovering[:, 2] - 2.0).max() < 0.02
     assert np.rad2deg(np.abs(hovering[:, 6:8])).max() < 2.0
     assert fw.estimator.arm.reinitializations == 0
+
+
+def test_position_steps_are_flown_smoothly_and_the_landing_is_detected():
+    """A 1 m climb and a 1 m sideways step sent as bare positions (PX4's usual offboard use)
+    are shaped by the MPC limits: the hanging arm stays within a few degrees (unshaped, the
+    steps tilted the vehicle hard and swung the elbow past 100°). AUTO_LAND then touches
+    down, levels (ground contact), detects the landing and disarms; the arm stays quiet on
+    the ground (before the ground-contact stage, the attitude command from the vanishing
+    thrust vector rocked the vehicle and threw the arm, and landing was never detected)."""
+
+    def setpoint(t: float) -> tuple[float, float, float]:
+        return (1.0 if t >= 5.0 else 0.0, 0.0, 1.5)
+
+    q, fw = _fly_from_the_ground(setpoint, duration_s=16.0, land_at_s=9.0)
+    assert np.rad2deg(np.abs(q[:, 6:8])).max() < 4.0
+    assert np.abs(q[8000:9000, 0] - 1.0).max() < 0.02  # settled on the new point
+    assert fw.commander.landed and not fw.commander.armed
+    assert "Landing detected" in fw.commander.events and "Disarmed" in fw.commander.events
+    assert q[-1, 2] < 0.41  # on its feet (0.40 m)

@@ -138,6 +138,34 @@ def test_offboard_needs_a_stream_and_its_loss_holds_then_lands():
     assert later.position[2] == pytest.approx(2.0 - 0.5 * 1.0)  # descends at MPC_LAND_SPEED
 
 
+def test_ground_contact_is_declared_when_the_descent_stops_under_the_landing_reference():
+    """PX4's first land-detector stage: descending at MPC_LAND_SPEED is flight; stopping
+    while the reference goes on down is contact (the controllers then level); stillness for
+    landed_time_s is the landing."""
+    c = Commander(CommanderConfig(contact_gap=0.1, landed_time_s=1.0))
+    c.update(0, _state(0))
+    c.arm(0)
+    assert c.set_mode(FlightMode.AUTO_LAND, 0).accepted
+    ticks = iter(range(0, 10_000_000, 10_000))  # the commander's 100 Hz
+
+    def fly(seconds: float, z=None) -> None:
+        for _ in range(round(seconds * 100)):
+            t = next(ticks)
+            if z is None:  # down with the reference
+                c.update(t, _state(t, z=2.0 - 0.5e-6 * t, vz=-0.5))
+            else:
+                c.update(t, _state(t, z=z))
+
+    fly(2.0)
+    assert not c.on_ground
+    fly(0.14, z=1.0)  # stopped: the reference goes on down, 0.07 m below so far
+    assert not c.ground_contact
+    fly(0.1, z=1.0)
+    assert c.ground_contact and c.on_ground and not c.landed
+    fly(1.0, z=1.0)
+    assert c.landed and "Landing detected" in c.events
+
+
 def test_disarm_is_refused_in_the_air_unless_forced():
     c = Commander()
     c.update(0, _state(0))

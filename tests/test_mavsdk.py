@@ -10,15 +10,10 @@ test ends.
 MAVSDK has no API for the arm's joint setpoint (docs/mavlink.md), so a pymavlink companion
 on the FC's second link streams ``ARM_SP`` at scenario I's joint angles (20°, 30°).
 
-Three settings are the flight's configuration, not decoration, because of firmware faults
-found here (outside the ground protocol):
-
-* with the default elbow damping ``NAC_K_D_4`` = 0.05 N m s the joint loop goes unstable
-  within a second of arming near a straight arm (ζ₂ ≈ 0): the FC gets 0.02;
-* the arm is held bent (ARM_SP) rather than hanging straight, where the elbow is fastest;
-* at the default ``COM_LND_SPD`` = 0.5 m/s, two touchdowns in three left the estimate
-  drifting (every later mocap pose gated, so no land detection, no disarm; the 16 g IMU
-  saturation at touchdown is the suspect): the FC lands at 0.25 m/s.
+The FC flies with its default parameters. MAVSDK's ``set_position_ned`` sends bare
+positions: the firmware shapes each step by its MPC limits (1 m/s, 1 m/s²), as PX4's
+position control bounds it, and lands at the default 0.5 m/s through the ground-contact
+stage of its land detector.
 """
 
 from __future__ import annotations
@@ -40,16 +35,10 @@ from mavsdk_grpc.offboard import PositionNedYaw  # noqa: E402
 T = TypeVar("T")
 
 JOINTS = (math.radians(20.0), math.radians(30.0))
-FC_PARAMS = {"NAC_K_D_4": 0.02, "COM_LND_SPD": 0.25}  # N m s, m/s: see the docstring
 REACH_M = 0.2  # a setpoint counts as reached within this distance ...
 SETTLE_S = 2.0  # ... and must still be within it this long after (wall clock)
 POINTS_NED = ((0.0, 0.0, -2.0), (1.0, 0.0, -2.0))
 PHASE_TIMEOUT_S = 40.0  # wall-clock bound of each phase (lockstep runs near real time)
-# The firmware flies a position setpoint as given (no trajectory generator, no velocity or
-# tilt limit like PX4's MPC_XY_VEL_MAX / MPC_TILTMAX_AIR); with the default gains a 1 m
-# step threw the arm about, so the horizontal move is sent as a ramp of setpoints.
-RAMP_SPEED_MS = 0.5
-RAMP_RATE_HZ = 10.0
 TOUCHDOWN_Z_M = 0.45  # truth body height on its feet: 0.40 m (config/default.toml's gear)
 LAND_DETECT_S = 15.0  # COM_LNDD_T + COM_DIS_LND = 3 s simulated, with margin
 ESTIMATE_DRIFT_M = 0.3  # estimate this far from the truth on the ground: it has drifted
@@ -77,15 +66,6 @@ def truth_distance_ned(sim: Sitl, target: tuple[float, float, float]) -> float:
     return math.dist((x, -y, -z), target)  # NWU → NED
 
 
-async def ramp_to(drone: Any, start: tuple[float, ...], target: tuple[float, ...]) -> None:
-    """Move the offboard position setpoint from ``start`` to ``target`` at RAMP_SPEED_MS."""
-    steps = max(1, math.ceil(math.dist(start, target) / RAMP_SPEED_MS * RAMP_RATE_HZ))
-    for k in range(1, steps + 1):
-        point = [a + (b - a) * k / steps for a, b in zip(start, target, strict=True)]
-        await drone.offboard.set_position_ned(PositionNedYaw(*point, 0.0))
-        await asyncio.sleep(1.0 / RAMP_RATE_HZ)
-
-
 async def fly(drone: Any, sim: Sitl, log: dict[str, Any]) -> None:
     """The flight; what it measured goes into ``log`` (kept when a phase fails)."""
     t_start = time.monotonic()
@@ -109,7 +89,7 @@ async def fly(drone: Any, sim: Sitl, log: dict[str, Any]) -> None:
     for target in POINTS_NED:
         if target != previous:
             t0 = time.monotonic()
-        await ramp_to(drone, previous, target)
+            await drone.offboard.set_position_ned(PositionNedYaw(*target, 0.0))
         previous = target
         stream = drone.telemetry.position_velocity_ned()
         await first(stream, lambda pv, tg=target: distance_ned(pv, tg) < REACH_M, PHASE_TIMEOUT_S)
@@ -155,7 +135,7 @@ async def run_mavsdk(sim: Sitl, log: dict[str, Any]) -> None:
 def test_mavsdk_offboard_flight(tmp_path: Path) -> None:
     log: dict[str, Any] = {}
     with (
-        sitl(tmp_path, links=2, params=FC_PARAMS) as sim,
+        sitl(tmp_path, links=2) as sim,
         ArmCompanion(sim.ground_ports[1], JOINTS),
     ):
         try:

@@ -9,18 +9,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from tests.helpers import HOST, sitl
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known bug (issue 4): both points are reached (mean 0.03 m and 0.09 m), but after "
-    "AUTO_LAND the landed state is never reported, so the script times out at touchdown",
-)
 def test_pymavlink_script_flies_two_setpoints_lands_and_disarms(tmp_path: Path) -> None:
     with sitl(tmp_path) as stack:
         run = subprocess.run(
@@ -35,4 +29,4 @@ def test_pymavlink_script_flies_two_setpoints_lands_and_disarms(tmp_path: Path) 
     p = np.load(tmp_path / "truth.npy")["q"][:, 0:3]
     for target in ((0.0, 0.0, 2.0), (1.0, 0.0, 2.0)):
         assert np.linalg.norm(p - target, axis=1).min() < 0.2, target
-    assert p[-1, 2] < 0.3  # back on the ground
+    assert p[-1, 2] < 0.45  # back on its feet (0.40 m: config/default.toml's landing gear)

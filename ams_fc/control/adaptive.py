@@ -41,17 +41,24 @@ class AdaptivePositionController:
     def update(
         self, state: VehicleState, sp: TrajectorySetpoint, dt: float, hold: bool = False
     ) -> AttitudeSetpoint:
-        """``hold``: the vehicle is on the ground — the adaptive laws pause."""
+        """``hold``: the vehicle is on the ground — the adaptive laws pause and the command is
+        level: with the feet carrying the weight the force u shrinks toward zero, and the
+        direction of a small u (the attitude it asks for) is noise that would rock the
+        vehicle and throw the arm (PX4 zeroes the horizontal thrust at ground contact)."""
         sp = sp.at(state.t_us)
         X = np.concatenate([state.position, state.velocity])
         r = np.concatenate([sp.position, sp.velocity, sp.acceleration])
         out = self.mrac.update(X, r, sp.yaw, yaw_now=float(state.euler[2]), adapt=not hold)
-        euler, rates, accels = self.filter.update(out.euler_d)
+        force, euler_d = out.force, out.euler_d
+        if hold:
+            force = np.array([0.0, 0.0, max(float(force[2]), 0.0)])
+            euler_d = np.array([0.0, 0.0, euler_d[2]])
+        euler, rates, accels = self.filter.update(euler_d)
         return AttitudeSetpoint(
             t_us=state.t_us,
             euler=euler,
-            force_world=out.force,
-            thrust=collective_thrust(out.force, state.euler, self._min_cos_tilt),
+            force_world=force,
+            thrust=collective_thrust(force, state.euler, self._min_cos_tilt),
             acceleration=out.accel_ref,
             euler_rates=rates,
             euler_accelerations=accels,

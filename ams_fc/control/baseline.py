@@ -272,7 +272,8 @@ class BaselinePositionController:
     def update(
         self, state: VehicleState, sp: TrajectorySetpoint, dt: float, hold: bool = False
     ) -> AttitudeSetpoint:
-        """``hold``: the vehicle is on the ground — the velocity integrator holds (PX4)."""
+        """``hold``: the vehicle is on the ground — the velocity integrator holds and the
+        command is level (PX4 zeroes the horizontal thrust at ground contact)."""
         _require_dt(dt)
         _require_finite("setpoint", sp.position, sp.velocity, sp.acceleration, sp.yaw)
         _require_finite("state", state.position, state.velocity, state.euler)
@@ -289,6 +290,8 @@ class BaselinePositionController:
         force = self._mass * (acc + self._g * _E3)
         # Vertical first, like PX4: keep the lift, cut the horizontal part to the tilt limit.
         force[2] = max(force[2], cfg.min_lift * self._mass * self._g)
+        if hold:
+            force[0:2] = 0.0
         horizontal = math.hypot(force[0], force[1])
         limit = force[2] * math.tan(cfg.tilt_max)
         if horizontal > limit:

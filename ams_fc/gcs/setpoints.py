@@ -169,6 +169,7 @@ def offboard_setpoint(
         joint_angles=angles,
         joint_rates=rates,
         joint_accelerations=accels,
+        position_only=bool(np.all(np.isnan(vel)) and np.all(np.isnan(acc))),
     )
 
 
