@@ -21,6 +21,7 @@ driver publishes ``vehicle_state`` itself (truth plus noise).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -199,9 +200,10 @@ class Firmware:
         elif not self.external_state:
             self._queue.append(message)
 
-    def advance_to(self, t_us: int) -> None:
-        """Run every task due by ``t_us`` (lockstep)."""
-        self.scheduler.run_due(t_us)
+    def advance_to(self, t_us: int, wall_clock: Callable[[], int] | None = None) -> None:
+        """Run every task due by ``t_us``. ``wall_clock`` (µs on the same axis) measures each
+        task's start lateness when the clock is real time; None in lockstep."""
+        self.scheduler.run_due(t_us, wall_clock=wall_clock)
 
     # -- tasks -----------------------------------------------------------------------------
     def _estimator_task(self, now_us: int) -> None:

@@ -48,6 +48,7 @@ from types import FrameType
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common.realtime import request_fifo_priority
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import ground_alignment, in_flight_alignment
@@ -71,6 +72,7 @@ from ams_fc.topics import (
     Measurement,
     PoseMeasurement,
 )
+from ams_fc.warmup import warm_up
 from mavlink_bridge import geodesy
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
@@ -125,6 +127,7 @@ class Options:
     stats: Path | None = None
     in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
     setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
+    realtime: bool = False  # the plant runs on the wall clock: measure the tasks' lateness
 
 
 class _Parser(argparse.ArgumentParser):
@@ -260,6 +263,12 @@ def parse_args(argv: list[str] | None = None) -> Options:
         metavar="FILE",
         help="every attitude setpoint of the outer loop (.npy; what scoring compares φ, θ to)",
     )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="the plant steps on the wall clock (ams-plant --realtime): every task's start "
+        "is measured against the wall clock — lateness p99/max and overruns in --stats",
+    )
     a = p.parse_args(argv)
     return Options(
         plant_port=a.plant_port,
@@ -275,6 +284,7 @@ def parse_args(argv: list[str] | None = None) -> Options:
         stats=a.stats,
         in_flight=a.in_flight,
         setpoint_log=a.setpoint_log,
+        realtime=a.realtime,
     )
 
 
@@ -477,6 +487,10 @@ class FcProcess:
         self._seeded = False
         self._applied_generation = firmware.params.generation
         self._last_sensor_wall = -math.inf
+        # --realtime: wall clock (µs) minus simulated time, the smallest seen — the sensor
+        # message that travelled fastest. Lateness is measured against that mapping, so it
+        # is what the link and this process add (jitter), not a constant offset.
+        self._wall_offset_us = math.inf
         self._stop = False
         # --in-flight: the start is still to come; while it waits for the offboard stream
         # the answer to the plant's HIL_SENSOR of this time is held (the plant waits).
@@ -562,7 +576,8 @@ class FcProcess:
             f"{lk.name} from :{lk.endpoint.local_address[1]}" for lk in self.protocol.links
         )
         return (
-            f"ams-fc: plant on udp {self.options.bind}:{self.plant.local_address[1]} (lockstep), "
+            f"ams-fc: plant on udp {self.options.bind}:{self.plant.local_address[1]} "
+            f"({'realtime' if self.options.realtime else 'lockstep'}), "
             f"ground {links}; tlog {self.options.tlog}"
         )
 
@@ -608,8 +623,13 @@ class FcProcess:
             fw.push(m)
         self.protocol.home = self.input.home
         self.protocol.sensors_seen |= self.input.sensors_seen
+        wall_clock = None
+        if self.options.realtime:
+            offset = time.monotonic_ns() // 1000 - t_us
+            self._wall_offset_us = min(self._wall_offset_us, offset)
+            wall_clock = self._wall_clock
         try:
-            fw.advance_to(t_us)
+            fw.advance_to(t_us, wall_clock=wall_clock)
         except Exception as err:  # a flight process must not die of a task's bug
             self.firmware_exceptions += 1
             if self.firmware_exceptions == 1:
@@ -623,6 +643,10 @@ class FcProcess:
         else:
             self._reply(t_us)
         self.protocol.flush_events()
+
+    def _wall_clock(self) -> int:
+        """The wall clock on the simulated time axis (µs), for the tasks' lateness."""
+        return time.monotonic_ns() // 1000 - int(self._wall_offset_us)
 
     def _try_in_flight_start(self) -> None:
         """--in-flight: arm in OFFBOARD at the held time once the commander accepts; then
@@ -641,6 +665,7 @@ class FcProcess:
             return
         self._in_flight_pending = False
         self._held_us = None
+        self._wall_offset_us = math.inf  # a realtime plant starts its clock on this answer
         self._log_setpoint()
         self._reply(t_us)
         self.protocol.flush_events()
@@ -656,6 +681,7 @@ class FcProcess:
     def _restart(self, t_us: int, announcement: str | None) -> None:
         """(Re)build the firmware from its parameters with the clock at ``t_us``."""
         self.fw.reset(t_us)
+        self._wall_offset_us = math.inf  # the plant's clock may start anew: measure again
         self.protocol.install()
         self._started = True
         self._seeded = False
@@ -725,7 +751,16 @@ class FcProcess:
                 for name, s in est.items()
             },
             "tasks": {
-                t.name: {"runs": t.stats.runs, "cpu_mean_us": round(t.stats.cpu_mean_us, 1)}
+                t.name: {
+                    "runs": t.stats.runs,
+                    "cpu_mean_us": round(t.stats.cpu_mean_us, 1),
+                    "cpu_max_us": round(t.stats.cpu_max_s * 1e6, 1),
+                    # start lateness against the wall clock (--realtime; 0 in lockstep)
+                    "late_p99_us": t.stats.late_percentile_us(99.0),
+                    "late_max_us": round(t.stats.late_max_us, 1),
+                    "overruns": t.stats.overruns,
+                    "period_us": t.period_us,
+                }
                 for t in fw.scheduler.tasks
             },
         }
@@ -748,6 +783,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"ams-fc: error: {err}", file=sys.stderr)
         return 2
+    if options.realtime:
+        print(f"ams-fc: {request_fifo_priority()}", file=sys.stderr, flush=True)
+    try:  # before serving: a real-time plant must not meet the kernels' first-call stall
+        spent = warm_up(firmware.vehicle, firmware.params.config, firmware.external_state)
+        print(f"ams-fc: warm-up {spent:.2f} s", file=sys.stderr, flush=True)
+    except RuntimeError as err:  # parameters the synthetic hover cannot arm with
+        print(f"ams-fc: warm-up skipped: {err}", file=sys.stderr, flush=True)
     return process.run()
 
 

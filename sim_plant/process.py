@@ -35,7 +35,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
 import math
+import os
 import signal
 import socket
 import sys
@@ -52,6 +54,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.npy_log import NpyLog
+from ams_common.realtime import request_fifo_priority
 from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
@@ -196,15 +199,34 @@ class ProcessStats:
     unencodable: int = 0  # samples the codecs refused (a value beyond the wire's range)
     lateness_us: array = dataclasses.field(default_factory=lambda: array("d"))  # realtime
 
-    def lateness_summary(self) -> str:
-        """Step lateness against the wall clock (realtime mode)."""
+    def lateness(self) -> dict[str, float]:
+        """Step lateness against the wall clock (realtime mode): mean, p99, max in µs."""
         if not self.lateness_us:
+            return {}
+        late = np.frombuffer(self.lateness_us, dtype=np.float64)
+        return {
+            "mean_us": float(late.mean()),
+            "p99_us": float(np.percentile(late, 99)),
+            "max_us": float(late.max()),
+        }
+
+    def lateness_summary(self) -> str:
+        late = self.lateness()
+        if not late:
             return "no steps"
-        late = np.frombuffer(self.lateness_us, dtype=np.float64) * 1e-3
         return (
-            f"mean {late.mean():.3f} ms, p99 {np.percentile(late, 99):.3f} ms, "
-            f"max {late.max():.3f} ms"
+            f"mean {late['mean_us'] * 1e-3:.3f} ms, p99 {late['p99_us'] * 1e-3:.3f} ms, "
+            f"max {late['max_us'] * 1e-3:.3f} ms"
         )
+
+    def as_dict(self) -> dict[str, Any]:
+        """The counters, and the lateness summarized (the per-step array is not kept)."""
+        counters = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name != "lateness_us"
+        }
+        return {**counters, "lateness": self.lateness()}
 
 
 class LinkLostError(RuntimeError):
@@ -689,6 +711,7 @@ def _parser() -> _Parser:
         "is taken without an answer (deterministic runs)",
     )
     a("--truth-log", metavar="FILE", help="truth and command of every step (.npy)")
+    a("--stats", metavar="FILE", help="the exit summary and every counter as JSON")
     a(
         "--truth-rate",
         type=_number(0.0, 1e6),
@@ -820,6 +843,8 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error(f"--truth-log: {err.strerror or err}: {args.truth_log}")
         _install_stop_handlers(process)
         print(f"ams-plant: {setup.description}", flush=True)
+        if process.options.realtime:
+            print(f"ams-plant: {request_fifo_priority()}", flush=True)
         link = stack.enter_context(
             UdpEndpoint.client(*setup.fc, system_id=SYSTEM_ID, component_id=COMPONENT_ID)
         )
@@ -829,7 +854,28 @@ def main(argv: list[str] | None = None) -> int:
     print(summary_line(result, process.stats, link.stats), flush=True)
     if process.options.realtime:
         print(f"ams-plant: step lateness {process.stats.lateness_summary()}", flush=True)
+    if args.stats:
+        write_stats(Path(args.stats), result, process.stats, link.stats)
     return result.exit_code
+
+
+def write_stats(path: Path, result: RunResult, stats: ProcessStats, link: LinkStats) -> None:
+    """The exit summary as JSON (replaced atomically: a reader never sees half a file)."""
+    content = {
+        "status": result.status,
+        "exit_code": result.exit_code,
+        "reason": result.reason,
+        "sim_time_s": result.sim_time_s,
+        "wall_time_s": result.wall_time_s,
+        "process": stats.as_dict(),
+        "link": link.as_dict(),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(content, indent=1), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as err:
+        print(f"ams-plant: --stats {path}: {err.strerror or err}", file=sys.stderr)
 
 
 if __name__ == "__main__":

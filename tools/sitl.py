@@ -196,6 +196,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--mass-error", help="δ, or several: --mass-error=-0.2,0.2 (default -0.2; all: both)"
     )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="--mode mavlink on the wall clock: the plant paced at 1 kHz with the latest "
+        "command (no lockstep), the FC measuring its tasks' lateness (metrics: realtime)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", choices=["adaptive", "baseline"], default="adaptive")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
@@ -220,6 +226,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
             raise ValueError("--duration: must be in (0, 3600] s")
         if args.seed < 0:
             raise ValueError("--seed: must be non-negative")
+        if args.realtime and args.mode != "mavlink":
+            raise ValueError("--realtime: only with --mode mavlink (in process is lockstep)")
     except ValueError as err:
         p.error(str(err))
     return args
@@ -268,7 +276,7 @@ def _main(argv: list[str] | None) -> int:
                 progress = sys.stderr.isatty()
                 try:
                     if args.mode == "mavlink" and fidelity == "firmware":
-                        metrics, log = run_mavlink(spec, out, progress)
+                        metrics, log = run_mavlink(spec, out, progress, realtime=args.realtime)
                     else:
                         metrics, log = run_inproc(spec, progress=progress)
                 except (RuntimeError, ValueError, FloatingPointError) as err:

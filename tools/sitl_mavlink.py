@@ -125,8 +125,14 @@ def _rows(path: Path) -> int:
     return 0
 
 
-def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict, ErrorLog]:
-    """Fly one run as three processes; returns (metrics.json content, the error log)."""
+def run_mavlink(
+    spec: RunSpec, out: Path, progress: bool = False, realtime: bool = False
+) -> tuple[dict, ErrorLog]:
+    """Fly one run as three processes; returns (metrics.json content, the error log).
+
+    ``realtime``: the plant steps on the wall clock with the latest command (no lockstep)
+    and the FC measures its tasks' start lateness; the metrics gain a ``realtime`` entry.
+    """
     if spec.fidelity != "firmware":
         raise ValueError(
             "--mode mavlink: only the firmware fidelity (the paper fidelity applies the "
@@ -153,6 +159,7 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
             "--mass-error", repr(spec.mass_error), "--controller", spec.controller,
             "--in-flight", "--setpoint-log", str(setpoint_path),
             "--tlog", str(out / "ams_fc.tlog"), "--stats", str(out / "fc_stats.json"),
+            *(["--realtime"] if realtime else []),
         ])  # fmt: skip
         children.wait_for_line("fc", "ams-fc: plant on udp", _START_TIMEOUT_S)
         children.start("ground", "tools.ground", [
@@ -167,6 +174,7 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
             # one step more than the scored duration: the state *at* the end is scored too
             "--duration", repr((end_us + dt_us) * 1e-6),
             "--wait-for-fc", "--truth-log", str(truth_path),
+            "--stats", str(out / "plant_stats.json"), *(["--realtime"] if realtime else []),
         ]  # fmt: skip
         if scenario.payload_mass:
             plant_args += ["--payload-mass", repr(scenario.payload_mass),
@@ -182,11 +190,19 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
 
     log = _score(scenario, truth, np.load(truth_path), np.load(setpoint_path), end_us)
     stats = json.loads((out / "fc_stats.json").read_text(encoding="utf-8"))
+    plant_stats = json.loads((out / "plant_stats.json").read_text(encoding="utf-8"))
     extra = {
         "mode": "mavlink",
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
         "links": {"plant": stats["plant"], "ground": stats["ground"]},
     }
+    if realtime:
+        extra["realtime"] = {
+            "tasks": stats["tasks"],
+            "plant_step_lateness_us": plant_stats["process"]["lateness"],
+            "plant_answers": plant_stats["process"]["answers"],
+            "plant_steps": plant_stats["process"]["steps"],
+        }
     return run_metrics(spec, scenario, log, duration, wall, extra), log
 
 
