@@ -867,6 +867,7 @@ def write_stats(path: Path, result: RunResult, stats: ProcessStats, link: LinkSt
         "reason": result.reason,
         "sim_time_s": result.sim_time_s,
         "wall_time_s": result.wall_time_s,
+        "cpu_s": time.process_time(),  # this process's CPU, start-up included
         "process": stats.as_dict(),
         "link": link.as_dict(),
     }

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -111,6 +112,15 @@ class _Children:
     def stop(self, name: str, timeout: float = 10.0) -> None:
         stop_process(self.procs[name], timeout)
 
+    def cpu_seconds(self, name: str) -> float | None:
+        """User + system CPU time the child has used so far (Linux /proc), else None."""
+        try:
+            fields = Path(f"/proc/{self.procs[name].pid}/stat").read_text().rsplit(")", 1)[1]
+        except OSError:  # exited already, or no /proc
+            return None
+        utime, stime = (int(v) for v in fields.split()[11:13])
+        return (utime + stime) / os.sysconf("SC_CLK_TCK")
+
     def close(self) -> None:
         for name in self.procs:
             self.stop(name, timeout=5.0)
@@ -183,6 +193,8 @@ def run_mavlink(
         children.start("plant", "sim_plant.process", plant_args)
         _wait_for_plant(children, truth_path, end_us // dt_us + 1, spec.label, progress)
         wall = time.perf_counter() - wall
+        # The plant has exited (its CPU is gone with it); the FC and the ground still run.
+        cpu = {name: children.cpu_seconds(name) for name in ("fc", "ground")}
         children.stop("ground")
         children.stop("fc")  # SIGTERM: the FC closes its logs
     finally:
@@ -195,6 +207,12 @@ def run_mavlink(
         "mode": "mavlink",
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
         "links": {"plant": stats["plant"], "ground": stats["ground"]},
+    }
+    # Where the wall time goes: CPU seconds per simulated second of each process, start-up
+    # and warm-up included (the plant reports its own: it has exited by now).
+    cpu["plant"] = plant_stats["cpu_s"]
+    extra["cpu_s_per_sim_s"] = {
+        name: None if seconds is None else seconds / duration for name, seconds in cpu.items()
     }
     if realtime:
         extra["realtime"] = {
