@@ -3,11 +3,12 @@
 A pure state machine: the firmware task feeds it the time and the vehicle state and asks
 it for the setpoint the controllers should fly; MAVLink commands call its methods and get
 an :class:`Answer` back: a :class:`Verdict` and a sentence for STATUSTEXT. The verdict
-tells a refusal that may succeed later (``TEMPORARILY_REJECTED``: a pre-arm check, a
-missing setpoint stream, the vehicle not landed yet) from one that cannot succeed in this
-configuration (``DENIED``: a mode this commander lacks, arming disabled by the vehicle's
-configuration, a takeoff target below the vehicle), so a ground station knows whether
-retrying can help — the distinction PX4 draws in its COMMAND_ACKs.
+tells a refusal that may succeed later (``TEMPORARILY_REJECTED``: a missing setpoint
+stream, the vehicle not landed yet) from one that cannot succeed now (``DENIED``: a failed
+pre-arm check — the estimate not converged or a sensor stale, parameters not applied —,
+a mode this commander lacks, arming disabled by the configuration, a takeoff target below
+the vehicle). Pre-arm failures are DENIED because the MAVLink issue's contract says so;
+PX4 answers them TEMPORARILY_REJECTED (a script that retries arming should retry both).
 
 Modes carry PX4's custom-mode numbers (``main_mode``, ``sub_mode``) so that ground tools
 read them as they read PX4's: POSCTL (3) holds position, OFFBOARD (6) flies the external
@@ -18,8 +19,12 @@ Rules (PX4's, with PX4's parameter names in brackets):
   (PX4 requires the stream before the switch). If the stream stops for
   ``offboard_loss_timeout`` [COM_OF_LOSS_T] the failsafe action [COM_OBL_RC_ACT] runs:
   hold (loiter) for ``hold_before_land_s``, then land.
-- Arming needs a healthy estimate unless forced (PX4's pre-arm checks, minimal here), and
-  ``arm_enabled``: a vehicle configured not to arm (a bench set-up) is never armed.
+- Arming needs the pre-arm checks to pass unless forced: a healthy estimate (converged,
+  every sensor fresh — the health flags name what is not) and the firmware's checks
+  (``preflight``); and ``arm_enabled``: a vehicle configured not to arm is never armed.
+- In the air, :mod:`ams_fc.failsafe` watches for stale sensors, an unhealthy estimator,
+  the geofence and divergence; each failure is announced and its action (hold, land,
+  terminate) taken; :attr:`Commander.failsafe` names the active one.
 - Takeoff climbs to a given local height, or ``takeoff_altitude`` [MIS_TAKEOFF_ALT] above
   the point where it was commanded (PX4: above home, which PX4 sets at arming).
 - Land descends at ``land_speed`` [MPC_LAND_SPEED]. Ground contact (PX4's first land
@@ -33,6 +38,7 @@ Rules (PX4's, with PX4's parameter names in brackets):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 from typing import Literal
@@ -40,6 +46,7 @@ from typing import Literal
 import numpy as np
 
 from ams_common.typed_config import require_positive
+from ams_fc.failsafe import FailsafeConfig, FailsafeMonitor, Failure
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
 __all__ = ["Answer", "Commander", "CommanderConfig", "FlightMode", "Verdict"]
@@ -129,8 +136,20 @@ class CommanderConfig:
 
 
 class Commander:
-    def __init__(self, config: CommanderConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: CommanderConfig | None = None,
+        failsafe: FailsafeConfig | None = None,
+        preflight: Callable[[], list[str]] = list,
+    ) -> None:
+        """``preflight`` lists what the rest of the firmware finds wrong before arming
+        (parameters not applied, a vehicle that cannot hover): each item denies arming."""
         self.config = config or CommanderConfig()
+        self.monitor = FailsafeMonitor(failsafe)
+        self._preflight = preflight
+        # The active failsafe (its announcement), None when there is none: HEARTBEAT shows
+        # MAV_STATE_CRITICAL while it lasts. A mode the operator commands ends it.
+        self.failsafe: str | None = None
         self.armed = False
         self.mode = FlightMode.POSCTL
         self.landed = True
@@ -142,7 +161,7 @@ class Commander:
         self._mode_since_us = 0
         self._still_since_us: int | None = None
         self._landed_since_us: int | None = None
-        self._failsafe = False
+        self._land_after_hold = False  # the offboard-loss action hold_then_land is under way
         self._last_state: VehicleState | None = None
         self._takeoff_z: float | None = None  # the takeoff's target height, local NWU z
         self._land_z: float | None = None  # the landing reference's height, local NWU z
@@ -158,11 +177,13 @@ class Commander:
             return _accepted("already armed")
         if not self.config.arm_enabled:  # even forced: the configuration says never
             return _denied("Arming denied: arming is disabled in this vehicle's configuration")
-        state = self._last_state
-        if not force and (state is None or not state.healthy):
-            flags = ", ".join(sorted(state.flags)) if state is not None else "no estimate yet"
-            return _later(f"Arming denied: estimator not ready ({flags})")
+        if not force:
+            problems = self._preflight_problems()
+            if problems:  # the issue's contract: DENIED (PX4 answers TEMPORARILY_REJECTED)
+                return _denied(f"Arming denied: {'; '.join(problems)}")
         self.armed = True
+        self.failsafe = None
+        self.monitor.reset()
         self._hold = None
         self._announce("Armed")
         return _accepted("armed")
@@ -173,6 +194,7 @@ class Commander:
         if not force and not self.landed:
             return _later("Disarming denied: not landed")
         self.armed = False
+        self.failsafe = None
         self._announce("Disarmed" + (" (forced)" if force else ""))
         return _accepted("disarmed")
 
@@ -218,24 +240,22 @@ class Commander:
         if not self.armed:
             return None
         c = self.config
-        if self.mode is FlightMode.OFFBOARD:
-            if self._sp_times and now_us - self._sp_times[-1] > c.offboard_loss_timeout * 1e6:
-                self._failsafe = True
-                self._announce("Failsafe: offboard setpoints lost")
-                action = c.offboard_loss_action
-                self._enter(
-                    FlightMode.AUTO_LAND if action == "land" else FlightMode.AUTO_LOITER, now_us
-                )
-            else:
-                return self._offboard_sp
-        held_long_enough = now_us - self._mode_since_us > c.hold_before_land_s * 1e6
+        offboard = self.mode is FlightMode.OFFBOARD
         if (
-            self.mode is FlightMode.AUTO_LOITER
-            and self._failsafe
-            and c.offboard_loss_action == "hold_then_land"
-            and held_long_enough
+            offboard
+            and self._sp_times
+            and (now_us - self._sp_times[-1] > c.offboard_loss_timeout * 1e6)
         ):
-            self._enter(FlightMode.AUTO_LAND, now_us)
+            action = c.offboard_loss_action
+            self._fail("Failsafe: offboard setpoints lost", action, now_us)
+            self._land_after_hold = action == "hold_then_land"
+        elif self._check_failures(now_us, state) is None and offboard:
+            return self._offboard_sp
+        if not self.armed:
+            return None  # a failsafe terminated the flight
+        held_long_enough = now_us - self._mode_since_us > c.hold_before_land_s * 1e6
+        if self.mode is FlightMode.AUTO_LOITER and self._land_after_hold and held_long_enough:
+            self._enter(FlightMode.AUTO_LAND, now_us, failsafe=self.failsafe)
         hold = self._hold_setpoint(now_us, state)
         t = (now_us - self._mode_since_us) * 1e-6
         if self.mode is FlightMode.AUTO_LAND:
@@ -252,16 +272,52 @@ class Commander:
         return hold
 
     # -- internals -----------------------------------------------------------------------
-    def _enter(self, mode: FlightMode, now_us: int) -> None:
+    def _enter(self, mode: FlightMode, now_us: int, failsafe: str | None = None) -> None:
+        """Switch mode; ``failsafe`` is the failsafe it serves (None: a commanded mode,
+        which ends any failsafe)."""
         if mode is not self.mode:
             self._announce(f"Mode: {mode.name}")
-        if mode is not FlightMode.AUTO_LOITER or not self._failsafe:
-            self._failsafe = self._failsafe and mode is FlightMode.AUTO_LAND
+        self.failsafe = failsafe
+        if failsafe is None:
+            self._land_after_hold = False
         self.mode = mode
         self._mode_since_us = now_us
         self._hold = None  # re-anchored at the state when next asked
         self._land_z = None
         self._takeoff_z = None  # a takeoff sets its own target after entering
+
+    def _preflight_problems(self) -> list[str]:
+        """PX4's pre-arm checks: an estimate that has converged on fresh sensor data (its
+        health flags name the stale sensor or the unconverged state), and the firmware's
+        own checks (parameters)."""
+        state = self._last_state
+        problems = list(self._preflight())
+        if state is None:
+            problems.insert(0, "estimator not ready (no estimate yet)")
+        elif not state.healthy:
+            problems.insert(0, f"estimator not ready ({', '.join(sorted(state.flags))})")
+        return problems
+
+    def _check_failures(self, now_us: int, state: VehicleState) -> Failure | None:
+        """In the air: the monitor's new failure, acted on (announced, mode changed)."""
+        if self.landed:
+            return None
+        sp = self._offboard_sp if self.mode is FlightMode.OFFBOARD else None
+        failure = self.monitor.check(now_us, state, sp)
+        if failure is not None:
+            self._fail(failure.text, failure.action, now_us)
+        return failure
+
+    def _fail(self, text: str, action: str, now_us: int) -> None:
+        """Announce a failsafe and do its action: hold (loiter here), land, or terminate."""
+        self._announce(text)
+        if action == "terminate":
+            self.disarm(force=True)
+            self.failsafe = text
+        elif action == "land" or self.mode is FlightMode.AUTO_LAND:  # a hold never stops a landing
+            self._enter(FlightMode.AUTO_LAND, now_us, failsafe=text)
+        else:  # hold, hold_then_land
+            self._enter(FlightMode.AUTO_LOITER, now_us, failsafe=text)
 
     def _hold_setpoint(self, now_us: int, state: VehicleState) -> TrajectorySetpoint:
         if self._hold is None:

@@ -43,6 +43,7 @@ from ams_fc.control.mrac import MracConfig
 from ams_fc.control.setpoint_shaping import SetpointShaper, ShapingConfig
 from ams_fc.estimation.config import EstimatorConfig, InitialGuess
 from ams_fc.estimation.estimator import Estimator
+from ams_fc.failsafe import FailsafeConfig
 from ams_fc.params import ParameterStore
 from ams_fc.scheduler import Scheduler
 from ams_fc.topics import (
@@ -92,11 +93,16 @@ class FirmwareConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     commander: CommanderConfig = field(default_factory=CommanderConfig)
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
 
+
+#: Below this the attitude loop has too little authority left at hover to fly safely.
+MIN_THRUST_TO_WEIGHT = 1.3
 
 PARAM_PREFIXES = {
     "system": "SYS", "mrac": "MRAC", "inner": "NAC", "cmd_filter": "CMDF", "baseline": "BL",
     "mixer": "MIX", "estimator": "EKF", "commander": "COM", "shaping": "MPC",
+    "failsafe": "FS",
 }  # fmt: skip
 
 
@@ -136,7 +142,7 @@ class Firmware:
         v = self.vehicle
         rates = c.system.rates
         self.topics = Topics()
-        self.commander = Commander(c.commander)
+        self.commander = Commander(c.commander, c.failsafe, preflight=self.preflight_problems)
         self.estimator = Estimator(c.estimator)
         self.mixer = Mixer(v, c.mixer)
         self.shaper = SetpointShaper(c.shaping)
@@ -187,6 +193,21 @@ class Firmware:
             raise RuntimeError(answer.text)
         self.scheduler.reset(now_us)
         self.scheduler.run_due(now_us)
+
+    def preflight_problems(self) -> list[str]:
+        """The firmware's pre-arm checks beyond the estimate's health (the commander's own):
+        parameters set but not applied yet, and a vehicle that cannot lift itself with
+        margin (PX4's preflight checks refuse such configurations too)."""
+        problems = []
+        if self.params.generation != self._built_generation:
+            problems.append("parameters changed, not applied yet (the FC applies them disarmed)")
+        v = self.vehicle
+        ratio = 4.0 * v.rotors.k_f * v.rotors.omega_max**2 / (v.total_mass * v.g)
+        if ratio < MIN_THRUST_TO_WEIGHT:
+            problems.append(
+                f"thrust/weight {ratio:.2f} < {MIN_THRUST_TO_WEIGHT} (check the vehicle)"
+            )
+        return problems
 
     # -- inputs ----------------------------------------------------------------------------
     def push(self, message: object, now_us: int | None = None) -> None:

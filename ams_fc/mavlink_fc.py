@@ -87,6 +87,9 @@ MAX_TIME_JUMP_US = 1_000_000
 _IDLE_AFTER_S = 1.0  # wall time without HIL_SENSOR after which the wall-clock heartbeat runs
 _STATS_PERIOD_S = 1.0
 _POLL_S = 0.05
+# --realtime: the plant silent for this long, the firmware runs on the wall clock instead
+# (its estimator then reports the stale sensors and the failsafes act, as on hardware).
+_REALTIME_SILENCE_US = 20_000
 _MAX_PENDING = 1000  # aiding measurements waiting for a HIL_SENSOR (≈ 1 s of a busy plant)
 
 
@@ -483,6 +486,7 @@ class FcProcess:
         self.restarts = 0
         self.firmware_exceptions = 0
         self.output_faults = 0
+        self.wall_clock_steps = 0  # --realtime: firmware runs while the plant was silent
         self._started = False
         self._seeded = False
         self._applied_generation = firmware.params.generation
@@ -529,7 +533,8 @@ class FcProcess:
         fds = {self.plant.fileno(): None} | {lk.endpoint.fileno(): lk for lk in self.protocol.links}
         try:
             while not self._stop:
-                ready, _, _ = select.select(list(fds), [], [], _POLL_S)
+                poll = _REALTIME_SILENCE_US * 1e-6 if self.options.realtime else _POLL_S
+                ready, _, _ = select.select(list(fds), [], [], poll)
                 for fd in ready:
                     link = fds[fd]
                     if link is None:
@@ -539,6 +544,8 @@ class FcProcess:
                         for msg in link.endpoint.recv():
                             self.protocol.handle(link, msg)
                 self.protocol.service()
+                if self.options.realtime:
+                    self._run_on_wall_clock()
                 if self._held_us is not None:
                     self._try_in_flight_start()
                 now = time.monotonic()
@@ -644,6 +651,24 @@ class FcProcess:
             self._reply(t_us)
         self.protocol.flush_events()
 
+    def _run_on_wall_clock(self) -> None:
+        """--realtime with a silent plant: advance the firmware to the wall clock, so that
+        the estimator sees its sensors go stale and the failsafes act; the outputs still go
+        to the plant (a one-way failure may let them through)."""
+        if not self._started or self._held_us is not None or math.isinf(self._wall_offset_us):
+            return
+        now_us = self._wall_clock()
+        if now_us - self.fw.scheduler.now_us < _REALTIME_SILENCE_US:
+            return
+        try:
+            self.fw.advance_to(now_us, wall_clock=self._wall_clock)
+        except Exception as err:  # as in _step: a task's bug must not end the process
+            self.firmware_exceptions += 1
+            self.protocol.statustext(f"Firmware task error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
+        self.wall_clock_steps += 1
+        self._reply(now_us)
+        self.protocol.flush_events()
+
     def _wall_clock(self) -> int:
         """The wall clock on the simulated time axis (µs), for the tasks' lateness."""
         return time.monotonic_ns() // 1000 - int(self._wall_offset_us)
@@ -736,6 +761,7 @@ class FcProcess:
             "restarts": self.restarts,
             "firmware_exceptions": self.firmware_exceptions,
             "output_faults": self.output_faults,
+            "wall_clock_steps": self.wall_clock_steps,
             "armed": fw.commander.armed,
             "mode": fw.commander.mode.name,
             "plant": {

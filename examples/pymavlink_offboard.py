@@ -75,7 +75,8 @@ class Vehicle:
             self.pump()
 
     def command(self, what: str, command: int, *params: float, retry_s: float = 0.0) -> None:
-        """COMMAND_LONG until ACCEPTED; a TEMPORARILY_REJECTED is retried for ``retry_s``."""
+        """COMMAND_LONG until ACCEPTED; a refusal is retried for ``retry_s`` (arming: PX4
+        answers a failed pre-arm check TEMPORARILY_REJECTED, ams-fc DENIED)."""
         deadline = time.monotonic() + retry_s
         while True:
             self.acks.pop(command, None)
@@ -87,8 +88,7 @@ class Vehicle:
             result = self.acks[command]
             if result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
                 return
-            rejected = result == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-            if not rejected or time.monotonic() > deadline:
+            if time.monotonic() > deadline:
                 name = mavutil.mavlink.enums["MAV_RESULT"][result].name
                 raise FlightError(f"{what} refused: {name}")
             time.sleep(0.5)

@@ -62,6 +62,7 @@ from mavlink_bridge.geodesy import local_to_geodetic
 from mavlink_bridge.transport import LinkStats, UdpEndpoint
 from sim_plant.commands import RotorCommand
 from sim_plant.config import PlantConfig, load_config
+from sim_plant.faults import SENSOR_KINDS, SensorFault, without_faulty
 from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import (
     BaroSample,
@@ -165,6 +166,7 @@ class ProcessOptions:
     connect_timeout_s: float = 30.0  # wall seconds to wait for the first answer at all
     wait_for_fc: bool = False  # no free run: hold t = 0 until an FC answers (deterministic)
     truth_rate_hz: float = 50.0  # HIL_STATE_QUATERNION rate
+    sensor_faults: tuple[SensorFault, ...] = ()  # sensors stopped in a time window
 
     def __post_init__(self) -> None:
         def positive(name: str, limit: float) -> None:
@@ -349,6 +351,8 @@ class PlantProcess:
             t_us = plant.t_us
             if opts.realtime:
                 stats.lateness_us.append(max(0.0, time.monotonic() - pace0 - k * dt_s) * 1e6)
+            if opts.sensor_faults:
+                samples = without_faulty(samples, opts.sensor_faults, t_us)
             hil = self._send_step(link, t_us, samples)
             if lockstep:
                 answer = self._await_answer(link, t_us, hil)
@@ -713,6 +717,13 @@ def _parser() -> _Parser:
     a("--truth-log", metavar="FILE", help="truth and command of every step (.npy)")
     a("--stats", metavar="FILE", help="the exit summary and every counter as JSON")
     a(
+        "--sensor-fault",
+        action="append",
+        metavar="NAME@START[+DUR]",
+        help=f"stop a sensor ({', '.join(SENSOR_KINDS)}) at START s of simulated time, "
+        "for DUR s or for ever (repeatable; sim_plant/faults.py)",
+    )
+    a(
         "--truth-rate",
         type=_number(0.0, 1e6),
         default=50.0,
@@ -799,6 +810,7 @@ def _setup(args: argparse.Namespace) -> _Setup:
         connect_timeout_s=args.connect_timeout,
         wait_for_fc=args.wait_for_fc,
         truth_rate_hz=args.truth_rate,
+        sensor_faults=tuple(SensorFault.parse(text) for text in args.sensor_fault or ()),
     )
     try:
         process = PlantProcess(config, state, events, options)

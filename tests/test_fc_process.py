@@ -436,7 +436,7 @@ def test_without_plant_the_ground_is_served_on_the_wall_clock(tmp_path: Path) ->
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         fc.ground.next("SYS_STATUS")
         arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-        assert fc.ground.command(arm, 1.0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        assert fc.ground.command(arm, 1.0) == mavlink.MAV_RESULT_DENIED  # pre-arm: no estimate
         fc.ground.next("STATUSTEXT", where=lambda m: "Arming denied" in m.text)
         fc.proc.send_signal(signal.SIGINT)
         assert fc.proc.wait(timeout=10) == 0
@@ -691,8 +691,8 @@ def _ack(inproc: _InProcess, msg: mavlink.MAVLink_message) -> tuple[int, str]:
 
 def test_commander_refusals_map_to_denied_or_temporarily_rejected(inproc: _InProcess) -> None:
     arm = _command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    result, text = _ack(inproc, arm)  # no estimate yet: it may come
-    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and "estimator not ready" in text
+    result, text = _ack(inproc, arm)  # a pre-arm check fails: DENIED, the reason in STATUSTEXT
+    assert result == mavlink.MAV_RESULT_DENIED and "estimator not ready" in text
     inproc.fw.params.set("COM_ARM_ENAB", 0)
     inproc.fw.reset(0)  # the commander is rebuilt from the parameters
     force = _command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)

@@ -112,7 +112,7 @@ def test_arming_needs_a_healthy_estimate_unless_forced():
     c = Commander()
     c.update(0, _state(0, healthy=False))
     answer = c.arm(0)
-    assert answer.verdict is Verdict.TEMPORARILY_REJECTED and "not_converged" in answer.text
+    assert answer.verdict is Verdict.DENIED and "not_converged" in answer.text
     assert c.arm(0, force=True).accepted and c.armed
 
 

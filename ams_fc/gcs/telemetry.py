@@ -149,12 +149,15 @@ class Telemetry:
             )
 
     def heartbeat(self) -> Message:
-        """HEARTBEAT as PX4's: quadrotor, PX4 autopilot, custom mode, STANDBY/ACTIVE."""
+        """HEARTBEAT as PX4's: quadrotor, PX4 autopilot, custom mode, STANDBY/ACTIVE, and
+        CRITICAL while a failsafe is active."""
         c = self.ctx.fw.commander
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _MODE_FLAGS[c.mode]
         if c.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
+        if c.failsafe is not None:  # PX4: CRITICAL while a failsafe acts
+            status = mavlink.MAV_STATE_CRITICAL
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR,
             mavlink.MAV_AUTOPILOT_PX4,

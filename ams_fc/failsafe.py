@@ -1,0 +1,162 @@
+"""Failure detection for the commander's failsafes (PX4's failsafe checks, pure logic).
+
+The commander asks :meth:`FailsafeMonitor.check` at its rate while armed and in the air;
+the monitor answers with the first failure it sees that was not there before — or None.
+Each failure has a threshold and an action parameter (group ``FS``):
+
+==================  =========================================================  ==============
+failure             declared when                                              action
+==================  =========================================================  ==============
+``sensors stale``   a sensor flag of the estimate (``no_imu``, ``no_aiding``,  FS_SENS_ACT:
+                    ``no_encoders``) persists FS_SENS_TO (0.2 s) — on top of   land (on the
+                    the estimator's own time-outs (EKF_HL_TO 0.05 s, ...)      estimate) or
+                                                                               terminate
+``estimator``       any other flag (``rejecting:*``, ``covariance``,           FS_EST_ACT:
+                    ``not_converged``) persists FS_EST_TO (0.5 s)              land
+``geofence``        the estimate leaves the cylinder FS_GEOF_RAD around the    FS_GEOF_ACT:
+                    origin or climbs above FS_GEOF_ALT (0 = no fence, PX4's    hold
+                    GF_MAX_HOR_DIST / GF_MAX_VER_DIST)
+``divergence``      the estimate is FS_DIV_POS (3 m) from a trajectory         FS_DIV_ACT:
+                    setpoint (not a bare position step, which is far by        land
+                    design while it is flown), or tilted beyond FS_DIV_TILT
+                    (60°), for FS_DIV_T (1 s); or it is not finite
+==================  =========================================================  ==============
+
+A failure is reported once when it starts; it can be reported again only after it has
+cleared (the geofence after the vehicle is back inside), so an operator who takes over
+after a failsafe is not overridden every tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Literal
+
+import numpy as np
+
+from ams_common.typed_config import require_positive
+from ams_fc.topics import TrajectorySetpoint, VehicleState
+
+__all__ = ["FailsafeConfig", "FailsafeMonitor", "Failure"]
+
+Action = Literal["land", "hold", "terminate"]
+SENSOR_FLAGS = frozenset({"no_imu", "no_aiding", "no_encoders"})
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    sensor_timeout: float = 0.2  # s a sensor flag may persist [FS_SENS_TO]
+    sensor_action: Literal["land", "terminate"] = "land"
+    estimator_timeout: float = 0.5  # s another health flag may persist [FS_EST_TO]
+    estimator_action: Literal["land", "hold", "terminate"] = "land"
+    geofence_radius: float = 0.0  # m, horizontal from the origin; 0 = no fence
+    geofence_altitude: float = 0.0  # m above the origin; 0 = no ceiling
+    geofence_action: Literal["hold", "land"] = "hold"
+    div_pos: float = 3.0  # m from the setpoint that counts as diverged
+    div_tilt_deg: float = 60.0  # tilt that counts as diverged
+    div_time: float = 1.0  # s either may last before the failsafe
+    div_action: Literal["land", "terminate"] = "land"
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float):
+                zero_ok = f.name.startswith("geofence")
+                require_positive(value, f.name, allow_zero=zero_ok)
+
+
+@dataclass(frozen=True)
+class Failure:
+    kind: Literal["sensors", "estimator", "geofence", "divergence"]
+    action: Action
+    text: str  # for STATUSTEXT: what failed and what the vehicle does about it
+
+
+class _Persistence:
+    """How long a condition has held (µs clock); reset when it clears."""
+
+    def __init__(self) -> None:
+        self.since_us: int | None = None
+
+    def lasted(self, condition: bool, now_us: int, seconds: float) -> bool:
+        """Has ``condition`` held for ``seconds`` (to the µs) by ``now_us``?"""
+        if not condition:
+            self.since_us = None
+            return False
+        if self.since_us is None:
+            self.since_us = now_us
+        return now_us - self.since_us >= round(seconds * 1e6)
+
+
+class FailsafeMonitor:
+    def __init__(self, config: FailsafeConfig | None = None) -> None:
+        self.config = config or FailsafeConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self._sensors, self._estimator, self._divergence = (_Persistence() for _ in range(3))
+        self._active: set[str] = set()  # failures reported and not cleared since
+
+    def check(
+        self, now_us: int, state: VehicleState, setpoint: TrajectorySetpoint | None
+    ) -> Failure | None:
+        """The first new failure at ``now_us``, or None."""
+        c = self.config
+        sensor_flags = sorted(state.flags & SENSOR_FLAGS)
+        other_flags = sorted(state.flags - SENSOR_FLAGS)
+        candidates = (
+            (
+                "sensors",
+                self._sensors.lasted(bool(sensor_flags), now_us, c.sensor_timeout),
+                c.sensor_action,
+                f"sensor data stale ({', '.join(sensor_flags)})",
+            ),
+            (
+                "estimator",
+                self._estimator.lasted(bool(other_flags), now_us, c.estimator_timeout),
+                c.estimator_action,
+                f"estimator unhealthy ({', '.join(other_flags)})",
+            ),
+            ("geofence", self._outside_fence(state), c.geofence_action, "geofence breached"),
+            (
+                "divergence",
+                self._diverged(now_us, state, setpoint),
+                c.div_action,
+                "control diverged (far from the setpoint, tilted or not finite)",
+            ),
+        )
+        for kind, failed, action, what in candidates:
+            if not failed:
+                self._active.discard(kind)
+            elif kind not in self._active:
+                self._active.add(kind)
+                text = f"Failsafe: {what}: {_ACTION_WORDS[action]}"
+                return Failure(kind, action, text)  # type: ignore[arg-type]
+        return None
+
+    def _outside_fence(self, state: VehicleState) -> bool:
+        c = self.config
+        p = state.position
+        outside = c.geofence_radius > 0.0 and math.hypot(p[0], p[1]) > c.geofence_radius
+        return outside or (c.geofence_altitude > 0.0 and p[2] > c.geofence_altitude)
+
+    def _diverged(
+        self, now_us: int, state: VehicleState, setpoint: TrajectorySetpoint | None
+    ) -> bool:
+        if not (np.all(np.isfinite(state.position)) and np.all(np.isfinite(state.euler))):
+            return True
+        c = self.config
+        cos_tilt = math.cos(state.euler[0]) * math.cos(state.euler[1])
+        tilted = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt)))) > c.div_tilt_deg
+        # A bare position step is far by design while it is flown (shaped): only a
+        # trajectory setpoint (with its derivatives) says where the vehicle should be now.
+        far = (
+            setpoint is not None
+            and not setpoint.position_only
+            and float(np.linalg.norm(setpoint.at(now_us).position - state.position)) > c.div_pos
+        )
+        return self._divergence.lasted(far or tilted, now_us, c.div_time)
+
+
+_ACTION_WORDS = {"land": "landing", "hold": "holding", "terminate": "terminating (motors off)"}
