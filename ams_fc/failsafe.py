@@ -10,6 +10,8 @@ failure             declared when                                              a
 ``sensors stale``   a sensor flag of the estimate (``no_imu``, ``no_aiding``,  FS_SENS_ACT:
                     ``no_encoders``) persists FS_SENS_TO (0.2 s) — on top of   land (on the
                     the estimator's own time-outs (EKF_HL_TO 0.05 s, ...)      estimate) or
+                                                                               terminate;
+                                                                               no IMU: always
                                                                                terminate
 ``estimator``       any other flag (``rejecting:*``, ``covariance``,           FS_EST_ACT:
                     ``not_converged``) persists FS_EST_TO (0.5 s)              land
@@ -109,7 +111,9 @@ class FailsafeMonitor:
             (
                 "sensors",
                 self._sensors.lasted(bool(sensor_flags), now_us, c.sensor_timeout),
-                c.sensor_action,
+                # Landing on the estimate needs inertial data to propagate it; without the
+                # IMU nothing can be flown, and the motors stop (PX4's flight termination).
+                "terminate" if "no_imu" in sensor_flags else c.sensor_action,
                 f"sensor data stale ({', '.join(sensor_flags)})",
             ),
             (

@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,13 +89,20 @@ class Sitl:
 
 
 @contextlib.contextmanager
-def sitl(tmp_path: Path, links: int = 1, params: dict[str, float] | None = None) -> Iterator[Sitl]:
+def sitl(
+    tmp_path: Path,
+    links: int = 1,
+    params: dict[str, float] | None = None,
+    plant_extra: Sequence[str] = (),
+    realtime: bool = False,
+) -> Iterator[Sitl]:
     """`ams-fc` with ``links`` ground links and `ams-plant` landed at the origin, calm.
 
     The plant's default configuration without the scored disturbance; the FC binds
     127.0.0.1 only, sends each link to a free port and loads ``params`` as its parameter
-    file; the plant waits for the FC (``--wait-for-fc``) and logs its truth. Both are
-    stopped however the block ends.
+    file; the plant waits for the FC (``--wait-for-fc``), logs its truth and takes
+    ``plant_extra`` options (``--sensor-fault …``). ``realtime``: both on the wall clock.
+    Both are stopped however the block ends.
     """
     plant_port, *ports = free_udp_ports(1 + 2 * links)
     ground_ports, local_ports = ports[:links], ports[links:]
@@ -112,6 +119,10 @@ def sitl(tmp_path: Path, links: int = 1, params: dict[str, float] | None = None)
         fc_args += ["--param-file", str(param_file)]
     plant_args = ["--fc", f"{HOST}:{plant_port}", "--config", str(config)]
     plant_args += ["--start", "landed", "--wait-for-fc", "--truth-log", str(truth)]
+    plant_args += ["--stats", str(tmp_path / "plant_stats.json"), *plant_extra]
+    if realtime:
+        fc_args.append("--realtime")
+        plant_args.append("--realtime")
     procs: list[subprocess.Popen] = []
     try:
         with (tmp_path / "fc_stderr.txt").open("w") as err:

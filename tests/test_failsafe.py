@@ -48,6 +48,12 @@ def test_a_stale_sensor_is_declared_after_its_timeout_and_lands() -> None:
     assert failure.text == "Failsafe: sensor data stale (no_aiding): landing"
 
 
+def test_without_the_imu_nothing_can_be_flown_and_the_motors_stop() -> None:
+    m = FailsafeMonitor(FailsafeConfig(sensor_action="land"))
+    _, failure = _first_failure(m, [_state(flags={"no_imu", "no_aiding"})] * 50)
+    assert failure.action == "terminate" and "no_aiding, no_imu" in failure.text
+
+
 def test_an_unhealthy_estimator_is_declared_after_its_timeout() -> None:
     m = FailsafeMonitor(FailsafeConfig(estimator_timeout=0.5, estimator_action="hold"))
     t, failure = _first_failure(m, [_state(flags={"rejecting:pose"})] * 100)

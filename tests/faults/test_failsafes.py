@@ -1,0 +1,156 @@
+"""Failsafes and pre-arm checks with the real processes (ams-fc + ams-plant over UDP).
+
+Each test injects one fault into a flight flown by a pymavlink pilot (tests/faults/pilot.py)
+and checks what a PX4 user would watch: the STATUSTEXT, HEARTBEAT (mode, armed,
+MAV_STATE_CRITICAL), and the plant's ground truth. ``record_property`` leaves the fault,
+its outcome and the data lost for ``tools/fault_report.py``.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from tests.faults.pilot import PX4_AUTO_LAND, PX4_AUTO_LOITER, Pilot
+from tests.helpers import sitl
+
+ON_ITS_FEET_M = 0.45  # truth body height on the ground: 0.40 m (the landing gear)
+
+
+def _truth(tmp_path: Path) -> np.ndarray:
+    return np.load(tmp_path / "truth.npy")["q"]
+
+
+def _landed_upright(q: np.ndarray) -> bool:
+    return bool(q[-1, 2] < ON_ITS_FEET_M and np.all(np.abs(np.degrees(q[-1, 3:5])) < 10.0))
+
+
+def test_offboard_setpoints_lost_hold_then_land(tmp_path: Path, record_property) -> None:
+    """Fault: the ground's setpoint stream stops in flight. Expected (PX4's COM_OBL_RC_ACT
+    hold-then-land): after COM_OF_LS_TO 1 s a failsafe holds (AUTO.LOITER, CRITICAL) for
+    COM_HLD_B_LND, then lands and disarms."""
+    record_property("fault", "offboard setpoints lost in flight")
+    with sitl(tmp_path, params={"COM_HLD_B_LND": 1.0}) as sim, Pilot(sim.ground_ports[0]) as p:
+        p.take_off(2.0)
+        p.streaming.clear()
+        p.wait("the failsafe", lambda: p.text_seen("Failsafe: offboard setpoints lost"))
+        p.wait("the hold", lambda: p.mode() == PX4_AUTO_LOITER)
+        assert p.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
+        p.wait("the landing", lambda: p.mode() == PX4_AUTO_LAND, timeout=10.0)
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=30.0)
+        time.sleep(1.0)  # the truth log is flushed every simulated second
+    assert _landed_upright(_truth(tmp_path))
+    record_property("outcome", "failed safe: held, landed, disarmed")
+    record_property("data_lost", "none")
+
+
+def test_mocap_loss_lands_on_the_estimate(tmp_path: Path, record_property) -> None:
+    """Fault: motion capture (the only position aiding) stops for good at t = 9 s.
+    Expected: `no_aiding` after EKF_HL_AID_TO, the sensor failsafe after FS_SENS_TO, an
+    AUTO.LAND flown on the IMU-propagated estimate, touchdown upright, disarm."""
+    record_property("fault", "motion capture lost in flight (plant --sensor-fault mocap@9)")
+    with (
+        sitl(tmp_path, plant_extra=["--sensor-fault", "mocap@9"]) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.take_off(1.5)
+        p.wait("the failsafe", lambda: p.text_seen("sensor data stale (no_aiding"))
+        assert p.text_seen("landing")
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=40.0)
+        time.sleep(1.0)
+    assert _landed_upright(_truth(tmp_path))
+    record_property("outcome", "failed safe: landed on the estimate, disarmed")
+    record_property("data_lost", "none")
+
+
+def test_imu_loss_stops_the_motors(tmp_path: Path, record_property) -> None:
+    """Fault: the IMU stops at t = 9 s (HIL_SENSOR goes on as the clock, without
+    accelerometer and gyro). Expected: no estimate can be flown without inertial data —
+    flight termination (motors off, disarmed), announced, CRITICAL."""
+    record_property("fault", "IMU lost in flight (plant --sensor-fault imu@9)")
+    with (
+        sitl(tmp_path, plant_extra=["--sensor-fault", "imu@9"]) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.take_off(1.5)
+        p.wait("the termination", lambda: p.text_seen("terminating (motors off)"))
+        assert p.text_seen("no_imu")
+        p.wait("the disarmed heartbeat", lambda: not p.heartbeat().armed, timeout=5.0)
+        assert p.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
+    record_property("outcome", "failed safe: terminated (motors off)")
+    record_property("data_lost", "none")
+
+
+def test_geofence_holds_and_kill_stops_the_motors(tmp_path: Path, record_property) -> None:
+    """Faults: a setpoint outside the geofence (FS_GEOF_RAD 1 m), then the kill command
+    (ARM_DISARM with PX4's force code 21196) in the air. Expected: AUTO.LOITER at the
+    fence, CRITICAL, then disarmed at once although flying."""
+    record_property("fault", "geofence breach; kill command in flight")
+    with (
+        sitl(tmp_path, params={"FS_GEOF_RAD": 1.0}) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.take_off(1.5)
+        p.target_ned = (3.0, 0.0, -1.5)
+        p.wait("the geofence failsafe", lambda: p.text_seen("geofence breached: holding"))
+        p.wait("the hold", lambda: p.mode() == PX4_AUTO_LOITER)
+        assert p.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
+        time.sleep(3.0)
+        assert p.position_ned is not None and p.position_ned[0] < 1.6  # braked at the fence
+        kill = p.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)
+        assert kill == mavlink.MAV_RESULT_ACCEPTED
+        p.wait("the disarmed heartbeat", lambda: not p.heartbeat().armed, timeout=5.0)
+        assert p.text_seen("Disarmed (forced)")
+    record_property("outcome", "failed safe: held at the fence; killed on command")
+    record_property("data_lost", "none")
+
+
+def test_arming_is_denied_with_the_reason_while_a_sensor_is_missing(
+    tmp_path: Path, record_property
+) -> None:
+    """Fault: no motion capture at all. Expected: the pre-arm check fails — COMMAND_ACK
+    DENIED and a STATUSTEXT naming the stale aiding; the vehicle stays disarmed."""
+    record_property("fault", "arming without position aiding (pre-arm check)")
+    with (
+        sitl(tmp_path, plant_extra=["--sensor-fault", "mocap@0"]) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.heartbeat()
+        time.sleep(1.5)  # the estimator has had time to converge, were mocap there
+        result = p.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert result == mavlink.MAV_RESULT_DENIED
+        p.wait("the reason", lambda: p.text_seen("Arming denied: estimator not ready"))
+        assert p.text_seen("no_aiding")
+        assert not p.heartbeat().armed
+    record_property("outcome", "refused before flight (DENIED, reason announced)")
+    record_property("data_lost", "none")
+
+
+@pytest.mark.parametrize("stall_s", [0.5])
+def test_a_silent_plant_in_real_time_is_a_stale_sensor_failure(
+    tmp_path: Path, record_property, stall_s: float
+) -> None:
+    """Fault: in real-time mode the plant process freezes (SIGSTOP) for 0.5 s in flight.
+    Expected: the FC runs on the wall clock, its estimator reports the IMU stale and the
+    failsafe terminates (nothing to fly on), announced; the FC process survives."""
+    record_property("fault", "plant process frozen in flight (real time, SIGSTOP 0.5 s)")
+    with sitl(tmp_path, realtime=True) as sim, Pilot(sim.ground_ports[0]) as p:
+        p.take_off(1.5)
+        sim.plant.send_signal(signal.SIGSTOP)
+        try:
+            p.wait("the failsafe", lambda: p.text_seen("sensor data stale"), timeout=5.0)
+            time.sleep(stall_s)
+        finally:
+            sim.plant.send_signal(signal.SIGCONT)
+        assert p.text_seen("no_imu")
+        p.wait("the disarmed heartbeat", lambda: not p.heartbeat().armed, timeout=5.0)
+        assert sim.fc.poll() is None  # the FC is still serving
+        stats = sim.read_stats()
+        assert stats["wall_clock_steps"] > 0
+    record_property("outcome", "failed safe: terminated; FC kept serving")
+    record_property("data_lost", "none")
