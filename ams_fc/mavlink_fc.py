@@ -4,6 +4,7 @@
            [--mass-error D] [--vehicle-config FILE] [--param-file FILE]
            [--controller adaptive|baseline] [--home LAT,LON,ALT|first]
            [--tlog FILE] [--tlog-plant] [--stats FILE]
+           [--signing-key FILE [--allow-unsigned]] [--rx-rate N]
 
 Links (docs/fc_process.md has the details):
 
@@ -14,7 +15,10 @@ Links (docs/fc_process.md has the details):
   the same time. The plant waits for that answer before its next step.
 * **Ground** — per ``--gcs HOST:PORT@LOCAL``, sends to HOST:PORT from local port LOCAL and
   answers whoever writes to LOCAL (PX4: 14540 from 14580 for the offboard API, 14550 from
-  18570 for the GCS). The protocol lives in :mod:`ams_fc.gcs`.
+  18570 for the GCS). The protocol lives in :mod:`ams_fc.gcs`. Each ground link parses at
+  most ``--rx-rate`` datagrams per wall second (a flood beyond it is shed and counted), and
+  with ``--signing-key`` it signs what it sends and refuses unsigned, forged and replayed
+  input (docs/security.md).
 
 There is no real-time mode: the firmware's clock is the plant's. While no plant sends
 (before the first HIL_SENSOR, or more than a second of wall time without one) the ground
@@ -44,6 +48,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -62,6 +67,7 @@ from ams_fc.gcs import (
     Home,
     Rejections,
 )
+from ams_fc.gcs.counters import counter_values
 from ams_fc.topics import (
     BaroMeasurement,
     EncoderMeasurement,
@@ -74,6 +80,7 @@ from ams_fc.topics import (
 from mavlink_bridge import geodesy
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
+from mavlink_bridge.signing import SigningPolicy, load_key
 from mavlink_bridge.tlog import TlogWriter
 from mavlink_bridge.transport import UdpEndpoint
 
@@ -86,6 +93,10 @@ _IDLE_AFTER_S = 1.0  # wall time without HIL_SENSOR after which the wall-clock h
 _STATS_PERIOD_S = 1.0
 _POLL_S = 0.05
 _MAX_PENDING = 1000  # aiding measurements waiting for a HIL_SENSOR (≈ 1 s of a busy plant)
+#: Datagrams parsed per wall second and ground link. A setpoint costs ≈ 75 µs to parse and
+#: handle, so 2000/s bounds a flood to ≈ 15 % of a core per link, while a ground script's
+#: 100 messages per simulated second fit 20 times over.
+DEFAULT_RX_RATE = 2000.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -125,6 +136,9 @@ class Options:
     stats: Path | None = None
     in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
     setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
+    signing_key: Path | None = None  # MAVLink 2 signing on the ground links
+    allow_unsigned: bool = False  # with a key: accept unsigned input (migration), not forged
+    rx_rate: float = DEFAULT_RX_RATE  # datagrams parsed per wall second and ground link
 
 
 class _Parser(argparse.ArgumentParser):
@@ -172,6 +186,13 @@ def _finite(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be finite: {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
     return value
 
 
@@ -260,7 +281,30 @@ def parse_args(argv: list[str] | None = None) -> Options:
         metavar="FILE",
         help="every attitude setpoint of the outer loop (.npy; what scoring compares φ, θ to)",
     )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing on the ground links: FILE holds the 32-byte key as 64 hex "
+        "digits, mode 600 (docs/security.md); unsigned commands and setpoints are refused",
+    )
+    p.add_argument(
+        "--allow-unsigned",
+        action="store_true",
+        help="with --signing-key: also accept unsigned input (still refuse forged or "
+        "replayed signatures) while ground stations are being keyed",
+    )
+    p.add_argument(
+        "--rx-rate",
+        type=_positive,
+        default=DEFAULT_RX_RATE,
+        metavar="N",
+        help=f"datagrams parsed per wall second and ground link; a flood beyond it is "
+        f"dropped and counted (default {DEFAULT_RX_RATE:g})",
+    )
     a = p.parse_args(argv)
+    if a.allow_unsigned and a.signing_key is None:
+        p.error("--allow-unsigned needs --signing-key")
     return Options(
         plant_port=a.plant_port,
         bind=a.bind,
@@ -275,6 +319,9 @@ def parse_args(argv: list[str] | None = None) -> Options:
         stats=a.stats,
         in_flight=a.in_flight,
         setpoint_log=a.setpoint_log,
+        signing_key=a.signing_key,
+        allow_unsigned=a.allow_unsigned,
+        rx_rate=a.rx_rate,
     )
 
 
@@ -457,17 +504,33 @@ class FcProcess:
         self._logged_generation = firmware.topics.attitude_setpoint.generation
         self._endpoints: list[UdpEndpoint] = []
         try:
+            signing = self._signing_policy()
+            # The plant link has neither defence: it is lockstep on loopback, where a rate
+            # limit would throttle the simulation itself and a signature would only cost
+            # time (docs/security.md).
             self.plant = self._bind(options.plant_port, None, "first", options.tlog_plant)
             links = [
-                GroundLink(spec.name, self._bind(spec.local_port, spec, "latest", True))
-                for spec in options.ground
+                GroundLink(
+                    spec.name,
+                    self._bind(
+                        spec.local_port,
+                        spec,
+                        "latest",
+                        True,
+                        max_rate=options.rx_rate,
+                        signing=signing,
+                        link_id=i,
+                    ),
+                )
+                for i, spec in enumerate(options.ground)
             ]
         except BaseException:
             self.close()
             raise
         self.input = PlantInput(options.home)
         self.protocol = GroundProtocol(firmware, links, options.home)
-        self.protocol.plant_errors = lambda: self.input.rejections.total
+        self.protocol.plant_link = self.plant.stats
+        self.protocol.plant_rejections = self.input.rejections
         self.protocol.install()
         self.steps = 0
         self.restarts = 0
@@ -489,16 +552,31 @@ class FcProcess:
             self.close()
             raise ValueError(f"--stats {options.stats}: {err.strerror or err}") from None
 
-    def _bind(self, port: int, remote: GroundSpec | None, policy: str, log: bool) -> UdpEndpoint:
+    def _signing_policy(self) -> SigningPolicy | None:
+        path = self.options.signing_key
+        if path is None:
+            return None
+        return SigningPolicy(load_key(path), require=not self.options.allow_unsigned)
+
+    def _bind(
+        self,
+        port: int,
+        remote: GroundSpec | None,
+        policy: str,
+        log: bool,
+        **defences: Any,
+    ) -> UdpEndpoint:
+        """A bound endpoint (``defences``: ``max_rate``, ``signing``, ``link_id``)."""
         host = self.options.bind
         try:
             ep = UdpEndpoint(
                 (host, port),
                 None if remote is None else (remote.host, remote.port),
-                peer_policy=policy,
+                peer_policy=policy,  # type: ignore[arg-type]
                 system_id=SYSTEM_ID,
-                component_id=COMPONENT_ID,  # type: ignore[arg-type]
+                component_id=COMPONENT_ID,
                 tlog=self.tlog if log else None,
+                **defences,
             )
         except OSError as err:
             raise ValueError(f"cannot bind UDP {host}:{port}: {err.strerror or err}") from None
@@ -534,6 +612,7 @@ class FcProcess:
                     # ground links alive on the wall clock.
                     self.protocol.send_heartbeat()
                     self.protocol.send_sys_status()
+                    self.protocol.send_counters()
                     next_idle = now + 1.0
                 if now >= next_stats:
                     with contextlib.suppress(OSError):  # a full disk must not stop the flight
@@ -712,6 +791,7 @@ class FcProcess:
             "output_faults": self.output_faults,
             "armed": fw.commander.armed,
             "mode": fw.commander.mode.name,
+            "counters": counter_values(self.protocol.counter_sources()),
             "plant": {
                 "peer": list(self.plant.peer) if self.plant.peer else None,
                 "rejected": dict(self.input.rejections.counts),

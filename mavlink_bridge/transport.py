@@ -18,6 +18,17 @@ Who is answered (``peer_policy``):
   writes to their own port; ``remote`` is the default until somebody writes).
 * ``"fixed"`` — talk to ``remote`` only (the plant, which knows where the FC is).
 
+Two optional defences (docs/security.md):
+
+* ``max_rate`` — at most this many datagrams per wall-clock second are parsed (a token
+  bucket, :class:`RateBudget`); the rest of a flood is read and dropped unparsed, counted
+  ``shed``, so that a flood costs a ``recvfrom`` per datagram instead of a parse and a
+  handler, and cannot starve the loop that owns the endpoint.
+* ``signing`` — MAVLink 2 signing (:mod:`mavlink_bridge.signing`): every frame sent is
+  signed, every frame received is verified; refusals are counted by reason (``unsigned``,
+  ``bad_signature``, ``replayed``) and only an authenticated message can make its sender
+  the peer, so an unkeyed sender cannot redirect the link either.
+
 Not thread-safe: one endpoint belongs to one loop.
 """
 
@@ -28,13 +39,27 @@ import dataclasses
 import select
 import socket
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["LinkStats", "MessageSink", "PeerPolicy", "UdpEndpoint", "free_udp_ports"]
+from mavlink_bridge.signing import (
+    SignatureVerifier,
+    SigningPolicy,
+    mavlink_timestamp,
+    signing_state,
+)
+
+__all__ = [
+    "LinkStats",
+    "MessageSink",
+    "PeerPolicy",
+    "RateBudget",
+    "UdpEndpoint",
+    "free_udp_ports",
+]
 
 PeerPolicy = Literal["first", "latest", "fixed"]
 Address = tuple[str, int]
@@ -75,6 +100,11 @@ class LinkStats:
     malformed: int = 0  # other undecodable frames (bad header, length, flags, signature)
     truncated: int = 0  # a datagram that ended inside a frame
     foreign_datagrams: int = 0  # from someone other than the peer ("first"/"fixed")
+    shed: int = 0  # datagrams beyond the rate budget: read and dropped unparsed (floods)
+    unsigned: int = 0  # signing required, the frame had no signature
+    bad_signature: int = 0  # a signature that does not match the key (forged or corrupted)
+    replayed: int = 0  # a signature timestamp not newer than its stream's (replay)
+    unsigned_accepted: int = 0  # unsigned but let through (signing.ACCEPTED_UNSIGNED)
     lost_messages: int = 0  # gaps in the senders' sequence numbers
     messages_sent: int = 0
     bytes_sent: int = 0
@@ -83,14 +113,44 @@ class LinkStats:
 
     @property
     def receive_errors(self) -> int:
-        """All rejected input: bad CRC, garbage, unknown, malformed, truncated, foreign."""
+        """All rejected input: bad CRC, garbage, unknown, malformed, truncated, foreign, shed,
+        and refused signatures."""
         return (
             self.bad_crc + self.bad_prefix + self.unknown_message + self.malformed
-            + self.truncated + self.foreign_datagrams
+            + self.truncated + self.foreign_datagrams + self.shed
+            + self.unsigned + self.bad_signature + self.replayed
         )  # fmt: skip
 
     def as_dict(self) -> dict[str, int]:
         return dataclasses.asdict(self)
+
+
+@dataclass
+class RateBudget:
+    """A token bucket: ``rate`` tokens per second, at most ``burst`` saved up.
+
+    :meth:`take` spends one token if there is one. Pure logic on a clock the caller reads,
+    so it is tested without waiting.
+    """
+
+    rate: float
+    burst: float
+    tokens: float = dataclasses.field(init=False)
+    _last: float | None = dataclasses.field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        if not (self.rate > 0 and self.burst >= 1):
+            raise ValueError(f"rate budget: need rate > 0 and burst >= 1, got {self!r}")
+        self.tokens = self.burst
+
+    def take(self, now: float) -> bool:
+        if self._last is not None and now > self._last:
+            self.tokens = min(self.burst, self.tokens + (now - self._last) * self.rate)
+        self._last = now if self._last is None else max(self._last, now)
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
 
 
 def _resolve(address: Address) -> Address:
@@ -113,7 +173,10 @@ class UdpEndpoint:
     ``local`` is the address to bind (port 0 picks a free one, see :attr:`local_address`).
     ``remote`` is where to send before (``"latest"``) or instead of (``"fixed"``) learning
     a peer from received datagrams; ``"first"`` may have one too, as the initial peer.
-    ``tlog`` (optional) records every message sent and received.
+    ``tlog`` (optional) records every message sent and received. ``max_rate`` (datagrams
+    per wall second, a burst of a quarter second allowed) and ``signing`` (with this
+    endpoint's ``link_id``) are the defences of the module docstring; ``clock`` is the
+    monotonic clock of the rate budget.
     """
 
     def __init__(
@@ -125,12 +188,17 @@ class UdpEndpoint:
         system_id: int = 1,
         component_id: int = 1,
         tlog: MessageSink | None = None,
+        max_rate: float | None = None,
+        signing: SigningPolicy | None = None,
+        link_id: int = 0,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if peer_policy not in ("first", "latest", "fixed"):
             raise ValueError(f"peer_policy: must be first, latest or fixed, got {peer_policy!r}")
         if peer_policy == "fixed" and remote is None:
             raise ValueError("remote: required with peer_policy='fixed'")
-        for name, value in (("system_id", system_id), ("component_id", component_id)):
+        ids = (("system_id", system_id), ("component_id", component_id), ("link_id", link_id))
+        for name, value in ids:
             if isinstance(value, bool) or not (isinstance(value, int) and 0 <= value <= 255):
                 raise ValueError(f"{name}: must be an integer in [0, 255], got {value!r}")
         self.peer_policy: PeerPolicy = peer_policy
@@ -140,6 +208,12 @@ class UdpEndpoint:
         self._learned = False  # "first": has the first sender been seen?
         self._tlog = tlog
         self._packer = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._budget = None if max_rate is None else RateBudget(max_rate, max(1.0, max_rate / 4))
+        self._clock = clock
+        self._verifier: SignatureVerifier | None = None
+        if signing is not None:
+            self._packer.signing = signing_state(signing, link_id, time.time())
+            self._verifier = SignatureVerifier(signing)
         self._parser = _new_parser()
         self._pending: collections.deque[mavlink.MAVLink_message] = collections.deque()
         self._last_seq: dict[tuple[int, int], int] = {}
@@ -232,6 +306,11 @@ class UdpEndpoint:
         raising when there is nobody to send to yet or the OS refuses: a link that is down
         must not bring a process down.
         """
+        signing = self._packer.signing
+        if signing.sign_outgoing:
+            # pymavlink only counts the timestamp up per frame; keep it on the wall clock so
+            # that a receiver's "new stream at most a minute old" rule holds after hours.
+            signing.timestamp = max(signing.timestamp, mavlink_timestamp(time.time()))
         data = message.pack(self._packer)
         self._packer.seq = (self._packer.seq + 1) % 256
         if self._peer is None:
@@ -316,10 +395,14 @@ class UdpEndpoint:
         stats.datagrams_received += 1
         stats.bytes_received += len(data)
         policy = self.peer_policy
-        if policy == "fixed" or (policy == "first" and self._learned):
-            if sender != self._peer:
-                stats.foreign_datagrams += 1
-                return
+        pinned = policy == "fixed" or (policy == "first" and self._learned)
+        if pinned and sender != self._peer:
+            stats.foreign_datagrams += 1
+            return
+        if self._budget is not None and not self._budget.take(self._clock()):
+            stats.shed += 1
+            return
+        if pinned:
             self._parse(data)
             return
         # "latest", or "first" before anyone was heard: the sender becomes the peer, but
@@ -329,7 +412,7 @@ class UdpEndpoint:
             self._learned = True
 
     def _parse(self, data: bytes) -> int:
-        """Parse one datagram; return how many valid messages it held."""
+        """Parse one datagram; return how many authenticated valid messages it held."""
         parser = self._parser
         chunk: bytes = data
         valid = 0
@@ -347,7 +430,8 @@ class UdpEndpoint:
         return valid
 
     def _classify(self, m: mavlink.MAVLink_message) -> int:
-        """Count ``m`` by kind; queue it if valid. 1 if it was a valid message, else 0."""
+        """Count ``m`` by kind; queue it if valid. 1 if it was a valid message that may make
+        its sender the peer (with signing: a signed one), else 0."""
         stats = self.stats
         if isinstance(m, mavlink.MAVLink_bad_data):
             reason = str(m.reason)
@@ -361,6 +445,12 @@ class UdpEndpoint:
         if isinstance(m, mavlink.MAVLink_unknown):
             stats.unknown_message += 1
             return 0
+        verdict = "signed" if self._verifier is None else self._verifier.check(m)
+        if verdict in ("unsigned", "bad_signature", "replayed"):
+            setattr(stats, verdict, getattr(stats, verdict) + 1)
+            return 0
+        if verdict == "unsigned_accepted":
+            stats.unsigned_accepted += 1
         key = (m.get_srcSystem(), m.get_srcComponent())
         seq = m.get_seq()
         last = self._last_seq.get(key)
@@ -371,4 +461,4 @@ class UdpEndpoint:
         if self._tlog is not None:
             self._tlog.write(m)
         self._pending.append(m)
-        return 1
+        return int(verdict == "signed")

@@ -11,14 +11,13 @@ for (REQUEST_MESSAGE) follow the ACK.
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_fc.commander import Answer, FlightMode, Verdict
-from ams_fc.gcs.context import SYSTEM_ID, GroundContext, GroundLink, Message, for_us
+from ams_fc.gcs.context import GroundContext, GroundLink, Message
 from ams_fc.gcs.telemetry import HEARTBEAT_HZ, TICK_US, Telemetry
 
 __all__ = ["CommandService", "Reply"]
@@ -59,7 +58,6 @@ class CommandService:
     def __init__(self, ctx: GroundContext, telemetry: Telemetry) -> None:
         self.ctx = ctx
         self.telemetry = telemetry
-        self.commands: Counter[str] = Counter()  # "COMMAND_NAME:RESULT"
         self._handlers: dict[int, Callable[[GroundLink, Message, tuple[float, ...]], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -82,8 +80,7 @@ class CommandService:
         self._command(link, msg, tuple(float(p) for p in params))
 
     def _command(self, link: GroundLink, msg: Message, params: tuple[float, ...]) -> None:
-        if not for_us(msg):
-            self.ctx.ignored["command_for_other_system"] += 1
+        if not self.ctx.addressed_to_us(msg):
             return
         command = int(msg.command)
         handler = self._handlers.get(command)
@@ -99,7 +96,7 @@ class CommandService:
             command, reply.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
         link.send(ack)
-        self.commands[f"{label}:{_RESULT_NAMES.get(reply.result, reply.result)}"] += 1
+        self.ctx.commands[f"{label}:{_RESULT_NAMES.get(reply.result, reply.result)}"] += 1
         if reply.text:
             ok = reply.result == _OK
             severity = mavlink.MAV_SEVERITY_INFO if ok else mavlink.MAV_SEVERITY_CRITICAL
@@ -198,8 +195,7 @@ class CommandService:
 
     def on_set_mode(self, link: GroundLink, msg: Message) -> None:
         # PX4 turns SET_MODE into a DO_SET_MODE command, so the sender gets its ACK.
-        if int(msg.target_system) not in (0, SYSTEM_ID):
-            self.ctx.ignored["command_for_other_system"] += 1
+        if not self.ctx.addressed_to_us(msg):
             return
         custom = int(msg.custom_mode)
         main, sub = (custom >> 16) & 0xFF, (custom >> 24) & 0xFF

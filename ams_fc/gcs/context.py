@@ -11,15 +11,16 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_fc.firmware import Firmware
+from ams_fc.gcs.counters import CounterSources, Rejections
 from ams_fc.gcs.statustext import statustext_chunks
 from mavlink_bridge.errors import FieldError
-from mavlink_bridge.transport import UdpEndpoint
+from mavlink_bridge.transport import LinkStats, UdpEndpoint
 
 __all__ = [
     "COMPONENT_ID",
@@ -31,7 +32,7 @@ __all__ = [
     "Message",
     "Rejections",
     "clamp_int",
-    "for_us",
+    "other_target",
 ]
 
 Message = mavlink.MAVLink_message
@@ -55,23 +56,6 @@ class Home:
 PX4_SITL_HOME = Home(47.397742, 8.545594, 488.0)
 
 
-class Rejections:
-    """Rejected input counted by ``"<field>:<reason>"`` (``FieldError.field``/``.reason``)."""
-
-    def __init__(self) -> None:
-        self.counts: Counter[str] = Counter()
-
-    def add(self, field: str, reason: str) -> int:
-        """Count one rejection; returns how many of this kind there have been."""
-        key = f"{field}:{reason}"
-        self.counts[key] += 1
-        return self.counts[key]
-
-    @property
-    def total(self) -> int:
-        return sum(self.counts.values())
-
-
 class GroundLink:
     """One ground link: its endpoint and its own stream configuration (PX4: per instance).
 
@@ -92,11 +76,18 @@ class GroundLink:
         return self.endpoint.send(message)
 
 
-def for_us(msg: Message) -> bool:
-    """Addressed to this autopilot (or broadcast), as PX4 checks every targeted message."""
-    system = int(msg.target_system)
-    component = int(getattr(msg, "target_component", 0))
-    return system in (0, SYSTEM_ID) and component in (0, COMPONENT_ID)
+def other_target(msg: Message) -> str | None:
+    """The target field that addresses another system or component, else None.
+
+    PX4 checks every targeted message so: system 0 (broadcast) or ours, component 0 or
+    ours; anything else is meant for another vehicle on the same network and is ignored.
+    SET_MODE has no target component.
+    """
+    if int(msg.target_system) not in (0, SYSTEM_ID):
+        return "target_system"
+    if int(getattr(msg, "target_component", 0)) not in (0, COMPONENT_ID):
+        return "target_component"
+    return None
 
 
 def clamp_int(value: float, lo: int, hi: int) -> int:
@@ -107,8 +98,8 @@ class GroundContext:
     """The state the ground services share (see the module docstring).
 
     ``home`` may be None until the plant's first GPS fix sets it (``--home first``);
-    ``sensors_seen``, ``output_fault`` and ``plant_errors`` are fed by the process's plant
-    side and reported in SYS_STATUS.
+    ``sensors_seen``, ``output_fault``, ``plant_link`` and ``plant_rejections`` are the
+    process's plant side, reported in SYS_STATUS and the rejection counters.
     """
 
     def __init__(self, firmware: Firmware, links: Iterable[GroundLink], home: Home | None) -> None:
@@ -117,8 +108,10 @@ class GroundContext:
         self.home = home
         self.rejections = Rejections()
         self.ignored: Counter[str] = Counter()  # messages we do not act on, by type
+        self.commands: Counter[str] = Counter()  # "COMMAND_NAME:RESULT"
         self.sensors_seen: set[str] = set()  # filled by the plant side (SYS_STATUS present)
-        self.plant_errors: Callable[[], int] = lambda: 0
+        self.plant_link = LinkStats()  # the process puts its plant endpoint's stats here
+        self.plant_rejections = Rejections()  # and its plant decoder's rejections
         self.output_fault = False  # the process sets it when the outputs were not finite
         self._text_id = 0
         self._warned: dict[str, float] = {}
@@ -151,6 +144,26 @@ class GroundContext:
             critical = text.startswith("Failsafe") or "denied" in text
             severity = mavlink.MAV_SEVERITY_CRITICAL if critical else mavlink.MAV_SEVERITY_INFO
             self.statustext(text, severity)
+
+    def counter_sources(self) -> CounterSources:
+        return CounterSources(
+            tuple(lk.endpoint.stats for lk in self.links),
+            self.plant_link,
+            self.rejections,
+            self.plant_rejections,
+            self.commands,
+            self.ignored,
+        )
+
+    def addressed_to_us(self, msg: Message) -> bool:
+        """True if ``msg`` is for us or broadcast; else counted (``<MSG>.target_system:
+        other_target``) and False. No STATUSTEXT: on a shared network another vehicle's
+        traffic is normal, not an error of the sender."""
+        field = other_target(msg)
+        if field is None:
+            return True
+        self.rejections.add(f"{msg.get_type()}.{field}", "other_target")
+        return False
 
     def reject(self, link: GroundLink, err: FieldError, what: str) -> None:
         """Count a rejected input; tell the sender, at most once a second per kind."""

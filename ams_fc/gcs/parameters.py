@@ -14,7 +14,7 @@ from collections import deque
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_fc.gcs.context import GroundContext, GroundLink, Message, for_us
+from ams_fc.gcs.context import GroundContext, GroundLink, Message
 
 __all__ = ["ParameterService", "int32_from_param_float", "param_float_from_int32"]
 
@@ -62,12 +62,12 @@ class ParameterService:
         return mavlink.MAVLink_param_value_message(name.encode("ascii"), wire, ptype, count, index)
 
     def on_request_list(self, link: GroundLink, msg: Message) -> None:
-        if not for_us(msg):
+        if not self.ctx.addressed_to_us(msg):
             return
         link.param_queue = deque(range(len(self.ctx.fw.params.names())))
 
     def on_request_read(self, link: GroundLink, msg: Message) -> None:
-        if not for_us(msg):
+        if not self.ctx.addressed_to_us(msg):
             return
         names = self.ctx.fw.params.names()
         index = int(msg.param_index)
@@ -89,7 +89,7 @@ class ParameterService:
         link.send(self._param_value(name, names.index(name), len(names)))
 
     def on_set(self, link: GroundLink, msg: Message) -> None:
-        if not for_us(msg):
+        if not self.ctx.addressed_to_us(msg):
             return
         store = self.ctx.fw.params
         names = store.names()

@@ -26,7 +26,7 @@ class GroundProtocol(GroundContext):
     :meth:`service` once per loop (parameter streaming, commander events) and
     :meth:`install` after every ``firmware.reset()`` (which rebuilds the scheduler).
     ``home`` may be None until the plant's first GPS fix sets it (``--home first``).
-    ``plant_errors`` reports the plant link's rejections for SYS_STATUS.
+    ``plant_link`` and ``plant_rejections`` are the process's plant side (SYS_STATUS, counters).
     """
 
     def __init__(self, firmware: Firmware, links: Iterable[GroundLink], home: Home | None) -> None:
@@ -74,12 +74,15 @@ class GroundProtocol(GroundContext):
     def send_sys_status(self) -> None:
         self.telemetry.send_sys_status()
 
+    def send_counters(self) -> None:
+        self.telemetry.send_counters()
+
     def stats(self) -> dict:
         """Counters for the process's stats file."""
         return {
             "rejected": dict(self.rejections.counts),
             "ignored": dict(self.ignored),
-            "commands": dict(self.command_service.commands),
+            "commands": dict(self.commands),
             "telemetry_errors": self.telemetry.telemetry_errors,
             "links": {
                 lk.name: {

@@ -11,17 +11,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_fc.gcs.context import GroundContext, GroundLink, Message, for_us
+from ams_fc.gcs.context import GroundContext, GroundLink, Message
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 
-__all__ = ["OffboardInput", "offboard_setpoint"]
+__all__ = ["OffboardInput", "SenderClock", "offboard_setpoint"]
 
 
 # An offboard setpoint older than this is not extended (velocity integration, yaw rate):
@@ -46,6 +47,30 @@ _TM_FORCE = 512
 _TM_YAW = 1024
 _TM_YAW_RATE = 2048
 _SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
+
+
+@dataclass(frozen=True)
+class SenderClock:
+    """The latest accepted ``time_boot_ms`` of one sender and the FC time it arrived at.
+
+    UDP may deliver datagrams out of order; a setpoint stamped before the last one accepted
+    from the same sender is older news and must not pull the vehicle back to it. PX4 does
+    not check this (it stamps setpoints at receipt); we do, with two ways for a sender to
+    start over: its clock is uint32 ms and compared modulo 2³² (half the range ahead counts
+    as newer), and after ``_ANCHOR_MAX_AGE_US`` of FC time without an accepted setpoint
+    (or a firmware clock that went back) its history is forgotten — a restarted script
+    whose clock began anew is heard again after a second. Equal stamps are accepted: a
+    sender that does not fill ``time_boot_ms`` sends 0 every time.
+    """
+
+    time_boot_ms: int
+    received_us: int
+
+    def is_older(self, time_boot_ms: int, now_us: int) -> bool:
+        if not 0 <= now_us - self.received_us <= _ANCHOR_MAX_AGE_US:
+            return False  # forgotten: a new stream
+        behind = (self.time_boot_ms - time_boot_ms) % (1 << 32)
+        return 0 < behind < 1 << 31
 
 
 def _wrap_pi(angle: float) -> float:
@@ -194,6 +219,7 @@ class OffboardInput:
         self._last_sp: TrajectorySetpoint | None = None
         self._last_position_us: int | None = None
         self._arm_sp: tuple[int, mm.ArmSetpoint] | None = None
+        self._senders: dict[tuple[int, int], SenderClock] = {}
 
     def _fresh_previous(self, now_us: int) -> TrajectorySetpoint | None:
         sp = self._last_sp
@@ -222,10 +248,20 @@ class OffboardInput:
         return zero, zero, zero
 
     def on_setpoint(self, link: GroundLink, msg: Message) -> None:
-        if not for_us(msg):
-            self.ctx.ignored["setpoint_for_other_system"] += 1
+        if not self.ctx.addressed_to_us(msg):
             return
         now = self.ctx.now_us
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        stamp = int(msg.time_boot_ms)
+        clock = self._senders.get(sender)
+        if clock is not None and clock.is_older(stamp, now):
+            err = FieldError(
+                f"{_SETPOINT}.time_boot_ms",
+                "not_increasing",
+                f"{stamp} ms is older than the last accepted ({clock.time_boot_ms} ms): reordered",
+            )
+            self.ctx.reject(link, err, "Offboard setpoint")
+            return
         state = self.ctx.fw.topics.vehicle_state.latest
         previous = self._fresh_previous(now)
         try:
@@ -236,6 +272,7 @@ class OffboardInput:
             self.ctx.reject(link, err, "Offboard setpoint")
             return
         self._last_sp, self._last_position_us = sp, now
+        self._senders[sender] = SenderClock(stamp, now)
         self.ctx.fw.push(sp, now)
 
     def on_debug_array(self, link: GroundLink, msg: Message) -> None:

@@ -1,6 +1,7 @@
-"""What the FC tells the ground unasked: HEARTBEAT, the telemetry streams, TIMESYNC.
+"""What the FC tells the ground unasked: HEARTBEAT, the counters, the streams, TIMESYNC.
 
-:class:`Telemetry` registers two firmware tasks (heartbeat 1 Hz, telemetry 50 Hz), so in
+:class:`Telemetry` registers two firmware tasks (heartbeat and the rejection counters as
+NAMED_VALUE_INT 1 Hz, telemetry 50 Hz), so in
 lockstep everything is stamped with simulated time, like PX4's ``mavlink`` module. Stream
 rates are per link (SET_MESSAGE_INTERVAL, served by the commands), each stream built once
 per tick and only when due on some link. It also builds the messages sent on request
@@ -20,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ams_fc.commander import FlightMode
 from ams_fc.gcs.context import GroundContext, GroundLink, Message, clamp_int
+from ams_fc.gcs.counters import counter_values, named_values
 from ams_fc.topics import VehicleState
 from mavlink_bridge import frames, geodesy
 from mavlink_bridge import messages as mm
@@ -174,6 +176,13 @@ class Telemetry:
         for link in self.ctx.links:
             link.send(msg)
 
+    def send_counters(self) -> None:
+        """The rejection counters as NAMED_VALUE_INT on every link (.counters)."""
+        values = counter_values(self.ctx.counter_sources())
+        for msg in named_values(values, _boot_ms(self.ctx.now_us)):
+            for link in self.ctx.links:
+                link.send(msg)
+
     def autopilot_version(self) -> Message:
         major, minor, patch = _package_version()
         version = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
@@ -193,6 +202,7 @@ class Telemetry:
 
     def _heartbeat_task(self, now_us: int) -> None:
         self.send_heartbeat()
+        self.send_counters()
 
     def _telemetry_task(self, now_us: int) -> None:
         """Send every stream that is due on each link (rates per link, ≤ 50 Hz)."""
@@ -258,7 +268,7 @@ class Telemetry:
             -1,
             clamp_int(drop, 0, 10000),
             clamp_int(errors, 0, 65535),
-            clamp_int(self.ctx.plant_errors(), 0, 65535),
+            clamp_int(self.ctx.plant_rejections.total, 0, 65535),
             clamp_int(self.ctx.rejections.total, 0, 65535),
             0,
             0,
