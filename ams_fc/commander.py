@@ -192,6 +192,11 @@ class Commander:
         self._takeoff_z = target_z
         return _accepted(FlightMode.AUTO_TAKEOFF.name)
 
+    @property
+    def latest_offboard_setpoint(self) -> TrajectorySetpoint | None:
+        """The offboard setpoint received last (what OFFBOARD flies)."""
+        return self._offboard_sp
+
     def offboard_setpoint(self, setpoint: TrajectorySetpoint, now_us: int) -> None:
         self._offboard_sp = setpoint
         self._sp_times = [*self._sp_times[-4:], now_us]

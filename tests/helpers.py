@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,34 +89,40 @@ class Sitl:
 
 
 @contextlib.contextmanager
-def sitl(tmp_path: Path, links: int = 1, params: dict[str, float] | None = None) -> Iterator[Sitl]:
+def sitl(
+    tmp_path: Path,
+    links: int = 1,
+    params: dict[str, float] | None = None,
+    fc_args: Sequence[str] = (),
+) -> Iterator[Sitl]:
     """`ams-fc` with ``links`` ground links and `ams-plant` landed at the origin, calm.
 
     The plant's default configuration without the scored disturbance; the FC binds
-    127.0.0.1 only, sends each link to a free port and loads ``params`` as its parameter
-    file; the plant waits for the FC (``--wait-for-fc``) and logs its truth. Both are
-    stopped however the block ends.
+    127.0.0.1 only, sends each link to a free port, loads ``params`` as its parameter
+    file and takes ``fc_args`` as further options (e.g. ``--signing-key``); the plant waits
+    for the FC (``--wait-for-fc``) and logs its truth. Both are stopped however the block
+    ends.
     """
     plant_port, *ports = free_udp_ports(1 + 2 * links)
     ground_ports, local_ports = ports[:links], ports[links:]
     config = tmp_path / "calm.toml"
     config.write_text(dump_config(with_overrides(PlantConfig(), {"disturbance.enabled": False})))
     stats, truth = tmp_path / "fc_stats.json", tmp_path / "truth.npy"
-    fc_args = ["--bind", HOST, "--plant-port", str(plant_port)]
+    args = ["--bind", HOST, "--plant-port", str(plant_port), *fc_args]
     for port, local in zip(ground_ports, local_ports, strict=True):
-        fc_args += ["--gcs", f"{HOST}:{port}@{local}"]
-    fc_args += ["--tlog", str(tmp_path / "fc.tlog"), "--stats", str(stats)]
+        args += ["--gcs", f"{HOST}:{port}@{local}"]
+    args += ["--tlog", str(tmp_path / "fc.tlog"), "--stats", str(stats)]
     if params:
         param_file = tmp_path / "params.toml"
         param_file.write_text(tomli_w.dumps(params))
-        fc_args += ["--param-file", str(param_file)]
+        args += ["--param-file", str(param_file)]
     plant_args = ["--fc", f"{HOST}:{plant_port}", "--config", str(config)]
     plant_args += ["--start", "landed", "--wait-for-fc", "--truth-log", str(truth)]
     procs: list[subprocess.Popen] = []
     try:
         with (tmp_path / "fc_stderr.txt").open("w") as err:
             procs.append(
-                subprocess.Popen(command("ams-fc", "ams_fc.mavlink_fc") + fc_args, stderr=err)
+                subprocess.Popen(command("ams-fc", "ams_fc.mavlink_fc") + args, stderr=err)
             )
         with (tmp_path / "plant_out.txt").open("w") as out:
             procs.append(

@@ -14,6 +14,11 @@ simulated time), that of scenario time t − t_start, t_start being the vehicle 
 OFFBOARD was accepted. Before that the scenario's t = 0 reference is streamed (PX4 enters
 OFFBOARD only with a stream already flowing).
 
+**Signing.** With ``--signing-key FILE`` (the FC's key, docs/security.md) every message
+sent is signed (MAVLink 2 signing, link id 0) and the vehicle's messages must be signed
+too: pymavlink drops unsigned or wrongly signed ones (but RADIO_STATUS, ADSB_VEHICLE and
+COLLISION, as PX4), and the summary counts them (``rejected_input``).
+
 Every wait is bounded in wall-clock time (``--timeout``, ``--land-timeout``) and fails with
 one line ``ams-ground: error: …`` and exit status 1. SIGINT stops it (status 130).
 """
@@ -25,6 +30,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pymavlink import mavutil
@@ -33,6 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ams_common.vehicle import VehicleParams
 from mavlink_bridge import frames
 from mavlink_bridge.arm import encode_arm_setpoint
+from mavlink_bridge.signing import ACCEPTED_UNSIGNED, load_key
 from tools.scenario import Scenario, load_scenario
 
 __all__ = ["GroundError", "OffboardClient", "main"]
@@ -63,6 +70,7 @@ class Summary:
     flown_s: float = 0.0
     vehicle_start_ms: int | None = None
     vehicle_end_ms: int | None = None
+    rejected_input: int = 0  # BAD_DATA: garbage, bad CRC, refused signatures
 
 
 class OffboardClient:
@@ -81,10 +89,18 @@ class OffboardClient:
         rate_hz: float,
         timeout: float,
         log: Callable[[str], None] = print,
+        signing_key: bytes | None = None,
     ) -> None:
         self.conn = mavutil.mavlink_connection(
             connect, source_system=245, source_component=190, dialect="common"
         )
+        if signing_key is not None:
+            self.conn.setup_signing(
+                signing_key,
+                sign_outgoing=True,
+                allow_unsigned_callback=lambda mav, msg_id: msg_id in ACCEPTED_UNSIGNED,
+                link_id=0,
+            )
         self.scenario = scenario
         self.vehicle = vehicle
         self.period_ms = 1000.0 / rate_hz
@@ -116,6 +132,7 @@ class OffboardClient:
     def _handle(self, m: mavlink.MAVLink_message) -> None:
         kind = m.get_type()
         if kind == "BAD_DATA":
+            self.summary.rejected_input += 1
             return
         if kind == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != mavlink.MAV_TYPE_GCS:
             self.heartbeat = m
@@ -325,6 +342,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the vehicle starts in the air (ams-fc --in-flight): stream, wait until it is "
         "armed in OFFBOARD, fly from vehicle time 0 (no arming, no switch)",
     )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing with the FC's key (64 hex digits, mode 600; docs/security.md)",
+    )
     return p
 
 
@@ -342,6 +365,10 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, KeyError) as exc:
         parser.error(f"--scenario {args.scenario}: {exc}")
     duration = scenario.duration if args.duration is None else min(args.duration, scenario.duration)
+    try:
+        key = None if args.signing_key is None else load_key(args.signing_key)
+    except ValueError as exc:
+        parser.error(str(exc))
 
     def log(text: str) -> None:
         print(f"ams-ground: {text}", flush=True)
@@ -349,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     client = None
     try:
         client = OffboardClient(
-            args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log
+            args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log, key
         )
         s = fly(client, duration, not args.no_land, args.land_timeout, args.in_flight)
     except GroundError as exc:
@@ -366,7 +393,8 @@ def main(argv: list[str] | None = None) -> int:
             client.close()
     log(
         f"summary: setpoints={s.setpoints} arm_setpoints={s.arm_setpoints} "
-        f"flown_s={s.flown_s:.3f} vehicle_ms={s.vehicle_start_ms}..{s.vehicle_end_ms}"
+        f"flown_s={s.flown_s:.3f} vehicle_ms={s.vehicle_start_ms}..{s.vehicle_end_ms} "
+        f"rejected_input={s.rejected_input}"
     )
     return 0
 
