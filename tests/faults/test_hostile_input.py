@@ -18,7 +18,7 @@ import re
 import socket
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -428,6 +428,15 @@ class GroundClient:
             got[m.name] = m.value
         raise AssertionError(f"no complete NAMED_VALUE_INT round within {timeout} s: {got}")
 
+    def wait_counters(self, ok: Callable[[dict[str, int]], bool], timeout: float = 20.0):
+        """The first round of counters for which ``ok`` holds (older rounds may still be
+        queued in our socket); the last one read if none does within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        values = self.counters()
+        while not ok(values) and time.monotonic() < deadline:
+            values = self.counters()
+        return values
+
     def close(self) -> None:
         self.conn.close()
 
@@ -469,15 +478,18 @@ def test_fc_survives_garbage_and_a_flood_then_flies(tmp_path: Path) -> None:
                     client.send_raw(data)
                     time.sleep(0.001)
             expected = {k: before[k] + len(v) for k, v in burst.items()}
-            after = client.counters()
-            while after["RX_NAN"] < expected["RX_NAN"]:  # the round may predate the tail
-                after = client.counters()
+            after = client.wait_counters(lambda c: c["RX_NAN"] >= expected["RX_NAN"])
             assert {k: after[k] for k in expected} == expected
 
             # The flood: NaN setpoints at 10 000/s for 1 s, paced in 1 ms slices.
             flood = frame(setpoint(x=math.nan), mavlink.MAVLink(None, *GROUND))
             fc_port = client.fc_address[1]
             drops0 = kernel_drops(fc_port)
+            quiet0, t_quiet = stack.read_stats()["lockstep_steps"], time.monotonic()
+            time.sleep(2.5)  # the step rate without a flood, for comparison
+            quiet_rate = (stack.read_stats()["lockstep_steps"] - quiet0) / (
+                time.monotonic() - t_quiet
+            )
             steps0, t0 = stack.read_stats()["lockstep_steps"], time.monotonic()
             sent = 0
             while (elapsed := time.monotonic() - t0) < FLOOD_S:
@@ -495,12 +507,14 @@ def test_fc_survives_garbage_and_a_flood_then_flies(tmp_path: Path) -> None:
             assert parsed + shed + dropped == sent
             assert sent >= 0.9 * FLOOD_RATE * FLOOD_S and shed > 0.5 * sent
             assert parsed <= 500 + 2000 * (flood_wall + 1.5)  # the budget held
-            assert client.counters()["RX_SHED"] >= counted["RX_SHED"]  # over MAVLink too
+            over_mavlink = client.wait_counters(lambda c: c["RX_SHED"] >= counted["RX_SHED"])
+            assert over_mavlink["RX_SHED"] == counted["RX_SHED"]  # MAVLink agrees with --stats
             steps = stats["lockstep_steps"] - steps0
             assert steps > 0, "the lockstep loop starved during the flood"
             print(
                 f"flood: sent {sent} in {flood_wall:.2f} s, parsed {parsed}, shed {shed}, "
-                f"kernel drops {dropped}; FC steps in the next {flood_wall + 1.5:.1f} s: {steps}"
+                f"kernel drops {dropped}; FC steps/s {steps / (flood_wall + 1.5):.0f} during "
+                f"and after the flood, {quiet_rate:.0f} before"
             )
         finally:
             client.close()
@@ -525,6 +539,9 @@ def test_fc_survives_garbage_and_a_flood_then_flies(tmp_path: Path) -> None:
 )
 def test_plant_and_ground_sockets_survive_garbage(tmp_path: Path) -> None:
     with sitl(tmp_path) as stack:
+        deadline = time.monotonic() + 30
+        while not stack.stats.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)  # the FC writes its stats file once it is up
         stats = stack.wait_stats(lambda s: s["plant"]["peer"] is not None, timeout=60)
         plant_address = tuple(stats["plant"]["peer"])
         ground = subprocess.Popen(
@@ -535,12 +552,17 @@ def test_plant_and_ground_sockets_survive_garbage(tmp_path: Path) -> None:
         )  # fmt: skip
         stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            assert ground.stdout is not None
+            head = [ground.stdout.readline()]  # the script is up once it heard the vehicle
+            while head[-1] and "vehicle 1/1" not in head[-1]:
+                head.append(ground.stdout.readline())
             for _ in range(200):
                 junk = os.urandom(64)
                 stranger.sendto(junk, plant_address)
                 stranger.sendto(junk, (HOST, stack.ground_ports[0]))
-                time.sleep(0.005)
-            out, _ = ground.communicate(timeout=120)
+                time.sleep(0.002)
+            rest, _ = ground.communicate(timeout=120)
+            out = "".join(head) + rest
         finally:
             stranger.close()
             if ground.poll() is None:
