@@ -48,7 +48,6 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -82,7 +81,7 @@ from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.signing import SigningPolicy, load_key
 from mavlink_bridge.tlog import TlogWriter
-from mavlink_bridge.transport import UdpEndpoint
+from mavlink_bridge.transport import PeerPolicy, UdpEndpoint
 
 __all__ = ["FcProcess", "GroundSpec", "Options", "PlantInput", "build_firmware", "main"]
 
@@ -562,21 +561,25 @@ class FcProcess:
         self,
         port: int,
         remote: GroundSpec | None,
-        policy: str,
+        policy: PeerPolicy,
         log: bool,
-        **defences: Any,
+        *,
+        max_rate: float | None = None,
+        signing: SigningPolicy | None = None,
+        link_id: int = 0,
     ) -> UdpEndpoint:
-        """A bound endpoint (``defences``: ``max_rate``, ``signing``, ``link_id``)."""
         host = self.options.bind
         try:
             ep = UdpEndpoint(
                 (host, port),
                 None if remote is None else (remote.host, remote.port),
-                peer_policy=policy,  # type: ignore[arg-type]
+                peer_policy=policy,
                 system_id=SYSTEM_ID,
                 component_id=COMPONENT_ID,
                 tlog=self.tlog if log else None,
-                **defences,
+                max_rate=max_rate,
+                signing=signing,
+                link_id=link_id,
             )
         except OSError as err:
             raise ValueError(f"cannot bind UDP {host}:{port}: {err.strerror or err}") from None

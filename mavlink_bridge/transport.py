@@ -446,8 +446,14 @@ class UdpEndpoint:
             stats.unknown_message += 1
             return 0
         verdict = "signed" if self._verifier is None else self._verifier.check(m)
-        if verdict in ("unsigned", "bad_signature", "replayed"):
-            setattr(stats, verdict, getattr(stats, verdict) + 1)
+        if verdict == "unsigned":
+            stats.unsigned += 1
+            return 0
+        if verdict == "bad_signature":
+            stats.bad_signature += 1
+            return 0
+        if verdict == "replayed":
+            stats.replayed += 1
             return 0
         if verdict == "unsigned_accepted":
             stats.unsigned_accepted += 1

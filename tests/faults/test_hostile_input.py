@@ -259,6 +259,12 @@ def test_reordered_setpoint_is_dropped(newer: int, back: int) -> None:
         h.close()
 
 
+@fault(
+    "the ground script restarted: its setpoints' clock starts again near 0",
+    "recovered",
+    "after 1 s of FC time without an accepted setpoint its setpoints are accepted again",
+    data_lost="setpoints of the restarted sender within that second",
+)
 def test_a_restarted_sender_is_heard_after_a_second(harness: Harness) -> None:
     """A ground script restarted with a fresh clock is not locked out: after 1 s of FC time
     without an accepted setpoint its history is forgotten (SenderClock)."""
@@ -320,6 +326,8 @@ def test_flood_beyond_the_budget_is_shed(harness: Harness) -> None:
     gaps=st.lists(st.floats(0.0, 0.01), min_size=1, max_size=300),
 )
 def test_rate_budget_never_exceeds_burst_plus_rate(rate: float, burst: float, gaps) -> None:
+    """The token bucket's bound holds for any arrival pattern: what it lets through in t
+    seconds is at most its burst plus rate × t."""
     budget = RateBudget(rate, burst)
     t, taken = 0.0, 0
     for gap in gaps:

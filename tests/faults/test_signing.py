@@ -121,6 +121,11 @@ def test_a_forged_future_timestamp_does_not_lock_the_stream_out() -> None:
     assert verdict(verifier, pack(arm(), packer(KEY))) == "signed"
 
 
+@fault(
+    "one byte of a signed COMMAND_LONG ARM frame altered (any byte, any bits)",
+    "rejected",
+    "never delivered; counted as a receive error (bad CRC, bad signature, malformed, …)",
+)
 @settings(max_examples=100, deadline=None)
 @given(index=st.integers(0, 200), mask=st.integers(1, 255))
 def test_no_altered_signed_frame_is_accepted(index: int, mask: int) -> None:
@@ -182,6 +187,11 @@ def test_outgoing_frames_are_signed_with_the_wall_clock() -> None:
         ("ab" * 32, 0o644, "readable by others"),
     ],
 )
+@fault(
+    "a key file that is too short, not hexadecimal, or readable by others",
+    "rejected",
+    "refused with a reason naming the file; a 64-digit mode-600 file is read",
+)
 def test_bad_key_files_are_refused(tmp_path: Path, content: str, mode: int, message: str):
     path = tmp_path / "key"
     path.write_text(content)
@@ -192,6 +202,8 @@ def test_bad_key_files_are_refused(tmp_path: Path, content: str, mode: int, mess
 
 
 def test_fc_refuses_a_bad_key_with_one_line(tmp_path: Path, capsys) -> None:
+    """``ams-fc`` with a missing key file, or --allow-unsigned without a key: exit status
+    2 and one line, before any socket is bound."""
     missing = tmp_path / "missing.key"
     tlog = str(tmp_path / "x.tlog")
     assert fc_main(["--tlog", tlog, "--bind", HOST, "--signing-key", str(missing)]) == 2
