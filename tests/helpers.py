@@ -68,6 +68,7 @@ class Sitl:
     truth: Path  # the plant's --truth-log
     fc: subprocess.Popen
     plant: subprocess.Popen
+    fc_ports: list[int]  # the FC's own port of each ground link (where it listens)
 
     def read_stats(self) -> dict:
         return json.loads(self.stats.read_text())
@@ -132,7 +133,7 @@ def sitl(
                     stderr=subprocess.STDOUT,
                 )
             )
-        yield Sitl(ground_ports, stats, truth, procs[0], procs[1])
+        yield Sitl(ground_ports, stats, truth, procs[0], procs[1], local_ports)
     finally:
         for proc in reversed(procs):  # the plant first: it would wait for a dead FC
             stop_process(proc)

@@ -36,7 +36,7 @@ from ams_fc.mavlink_fc import PlantInput
 from mavlink_bridge import messages as mm
 from mavlink_bridge.transport import RateBudget, UdpEndpoint
 from tests.faults.catalog import fault
-from tests.helpers import HOST, command, sitl
+from tests.helpers import HOST, Sitl, command, sitl
 
 GROUND = (245, 190)  # the ground's system and component id
 FORCE = 21196  # COMPONENT_ARM_DISARM param2: arm without the pre-arm checks
@@ -410,15 +410,16 @@ class GroundClient:
     fc_address: tuple[str, int]
 
     @classmethod
-    def connect(cls, port: int, timeout: float = 30.0) -> GroundClient:
+    def connect(cls, stack: Sitl, link: int = 0, timeout: float = 30.0) -> GroundClient:
         conn = mavutil.mavlink_connection(
-            f"udpin:{HOST}:{port}", source_system=GROUND[0], source_component=GROUND[1]
+            f"udpin:{HOST}:{stack.ground_ports[link]}",
+            source_system=GROUND[0],
+            source_component=GROUND[1],
         )
         if conn.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout) is None:
             conn.close()
             raise AssertionError("no HEARTBEAT from the FC")
-        (address,) = conn.clients  # udpin: whoever wrote to us, here the FC alone
-        return cls(conn, address)
+        return cls(conn, (HOST, stack.fc_ports[link]))
 
     def send_raw(self, data: bytes) -> None:
         self.conn.port.sendto(data, self.fc_address)  # from our own socket: same sender
@@ -476,7 +477,7 @@ def garbage_burst(packer: mavlink.MAVLink) -> dict[str, list[bytes]]:
 )
 def test_fc_survives_garbage_and_a_flood_then_flies(tmp_path: Path) -> None:
     with sitl(tmp_path, links=2) as stack:
-        client = GroundClient.connect(stack.ground_ports[0])
+        client = GroundClient.connect(stack)
         try:
             stack.wait_stats(lambda s: s["lockstep_steps"] > 500, timeout=60)
             burst = garbage_burst(mavlink.MAVLink(None, *GROUND))
@@ -506,23 +507,29 @@ def test_fc_survives_garbage_and_a_flood_then_flies(tmp_path: Path) -> None:
                     sent += 1
                 time.sleep(0.001)
             flood_wall = time.monotonic() - t0
-            time.sleep(1.5)  # let the FC drain its socket and rewrite its stats
-            stats = stack.read_stats()
+
+            def accounted(s: dict) -> int:  # parsed (and rejected) + shed + kernel drops
+                c = s["counters"]
+                parsed = c["RX_NAN"] - after["RX_NAN"]
+                return parsed + c["RX_SHED"] - after["RX_SHED"] + kernel_drops(fc_port) - drops0
+
+            stats = stack.wait_stats(lambda s: accounted(s) >= sent, timeout=15)
+            window = time.monotonic() - t0  # the flood, the drain and the stats' age
             counted = stats["counters"]
             dropped = kernel_drops(fc_port) - drops0
             parsed = counted["RX_NAN"] - after["RX_NAN"]
             shed = counted["RX_SHED"] - after["RX_SHED"]
-            assert parsed + shed + dropped == sent
+            assert accounted(stats) == sent  # every datagram sent is in exactly one bucket
             assert sent >= 0.9 * FLOOD_RATE * FLOOD_S and shed > 0.5 * sent
-            assert parsed <= 500 + 2000 * (flood_wall + 1.5)  # the budget held
+            assert parsed <= 500 + 2000 * window  # the budget held
             over_mavlink = client.wait_counters(lambda c: c["RX_SHED"] >= counted["RX_SHED"])
             assert over_mavlink["RX_SHED"] == counted["RX_SHED"]  # MAVLink agrees with --stats
             steps = stats["lockstep_steps"] - steps0
             assert steps > 0, "the lockstep loop starved during the flood"
             print(
                 f"flood: sent {sent} in {flood_wall:.2f} s, parsed {parsed}, shed {shed}, "
-                f"kernel drops {dropped}; FC steps/s {steps / (flood_wall + 1.5):.0f} during "
-                f"and after the flood, {quiet_rate:.0f} before"
+                f"kernel drops {dropped}; FC steps/s {steps / window:.0f} over the "
+                f"{window:.1f} s from the flood's start, {quiet_rate:.0f} before"
             )
         finally:
             client.close()
