@@ -60,7 +60,7 @@ ACCEPTED_UNSIGNED = frozenset(
 )
 
 #: What :meth:`SignatureVerifier.check` concludes about one frame.
-Verdict = Literal["signed", "unsigned_accepted", "unsigned", "bad_signature", "replayed"]
+Verdict = Literal["authentic", "unsigned_accepted", "unsigned", "bad_signature", "replayed"]
 
 
 def mavlink_timestamp(wall_s: float) -> int:
@@ -157,4 +157,4 @@ class SignatureVerifier:
             return "replayed"  # a new stream from more than a minute ago: a recording
         self._streams[stream] = timestamp
         self._latest = max(self._latest, timestamp)
-        return "signed"
+        return "authentic"

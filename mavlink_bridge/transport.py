@@ -445,7 +445,8 @@ class UdpEndpoint:
         if isinstance(m, mavlink.MAVLink_unknown):
             stats.unknown_message += 1
             return 0
-        verdict = "signed" if self._verifier is None else self._verifier.check(m)
+        # Without signing every valid message counts as authentic, as before signing existed.
+        verdict = "authentic" if self._verifier is None else self._verifier.check(m)
         if verdict == "unsigned":
             stats.unsigned += 1
             return 0
@@ -467,4 +468,4 @@ class UdpEndpoint:
         if self._tlog is not None:
             self._tlog.write(m)
         self._pending.append(m)
-        return int(verdict == "signed")
+        return int(verdict == "authentic")

@@ -86,7 +86,7 @@ def verdict(verifier: SignatureVerifier, data: bytes) -> str:
 def test_verifier_tells_refusals_apart() -> None:
     verifier = SignatureVerifier(SigningPolicy(KEY))
     signed = pack(arm(), packer(KEY))
-    assert verdict(verifier, signed) == "signed"
+    assert verdict(verifier, signed) == "authentic"
     assert verdict(verifier, signed) == "replayed"  # the same timestamp again
     assert verdict(verifier, pack(arm(), packer(None))) == "unsigned"
     assert verdict(verifier, pack(arm(), packer(OTHER_KEY))) == "bad_signature"
@@ -115,10 +115,10 @@ def test_px4_unsigned_exceptions_and_the_migration_mode() -> None:
 )
 def test_a_forged_future_timestamp_does_not_lock_the_stream_out() -> None:
     verifier = SignatureVerifier(SigningPolicy(KEY))
-    assert verdict(verifier, pack(arm(), packer(KEY))) == "signed"
+    assert verdict(verifier, pack(arm(), packer(KEY))) == "authentic"
     forged = pack(arm(), packer(OTHER_KEY, wall_s=time.time() + 3600))
     assert verdict(verifier, forged) == "bad_signature"
-    assert verdict(verifier, pack(arm(), packer(KEY))) == "signed"
+    assert verdict(verifier, pack(arm(), packer(KEY))) == "authentic"
 
 
 @fault(
