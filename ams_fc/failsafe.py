@@ -21,7 +21,7 @@ failure             declared when                                              a
 ``divergence``      the estimate is FS_DIV_POS (3 m) from a trajectory         FS_DIV_ACT:
                     setpoint (not a bare position step, which is far by        land
                     design while it is flown), or tilted beyond FS_DIV_TILT
-                    (60°), for FS_DIV_T (1 s); or it is not finite
+                    (60°), for FS_DIV_T (0.3 s); or it is not finite
 ==================  =========================================================  ==============
 
 A failure is reported once when it starts; it can be reported again only after it has
@@ -57,7 +57,7 @@ class FailsafeConfig:
     geofence_action: Literal["hold", "land"] = "hold"
     div_pos: float = 3.0  # m from the setpoint that counts as diverged
     div_tilt_deg: float = 60.0  # tilt that counts as diverged
-    div_time: float = 1.0  # s either may last before the failsafe
+    div_time: float = 0.3  # s either may last before the failsafe (PX4 FD_FAIL_R_TTRI)
     div_action: Literal["land", "terminate"] = "land"
 
     def __post_init__(self) -> None:

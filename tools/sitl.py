@@ -28,6 +28,7 @@ import json
 import sys
 import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -74,8 +75,13 @@ def run_inproc(
     spec: RunSpec,
     firmware_config: FirmwareConfig | None = None,
     progress: bool = False,
+    observer: Callable[[Firmware, Plant], None] | None = None,
 ) -> tuple[dict, ErrorLog]:
-    """Fly one run in process; returns (metrics.json content, the error log)."""
+    """Fly one run in process; returns (metrics.json content, the error log).
+
+    ``observer(firmware, plant)`` is called after every step (tests and tools watching the
+    adaptive estimates or the state over a run; it must not change either).
+    """
     scenario = load_scenario(spec.scenario)
     config = plant_config(scenario, spec.seed)
     truth = config.vehicle
@@ -126,6 +132,8 @@ def run_inproc(
             plant.set_vehicle(truth.with_payload(scenario.payload_mass))
         command = _command(firmware, paper)
         samples = plant.step(command)
+        if observer is not None:
+            observer(firmware, plant)
 
         t = plant.t_us * 1e-6
         att = firmware.topics.attitude_setpoint.latest

@@ -148,6 +148,11 @@ class NonlinearAdaptiveController:
         self.theta_hat = self.theta_nominal.copy()
         self.d_hat = np.zeros(5)
 
+    @property
+    def projection_box(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(θ_lo, θ_hi, d_max): the sets the projections keep θ̂ and |d̂| inside."""
+        return self._theta_lo.copy(), self._theta_hi.copy(), self._d_max.copy()
+
     def update(
         self,
         alpha: np.ndarray,

@@ -14,7 +14,7 @@ from typing import Literal, TypeVar
 
 __all__ = ["Fault", "fault", "faults_in"]
 
-Outcome = Literal["rejected", "recovered", "failed_safe"]
+Outcome = Literal["rejected", "survived", "recovered", "failed_safe"]
 _F = TypeVar("_F", bound=Callable[..., object])
 
 
@@ -23,7 +23,9 @@ class Fault:
     """One injected fault and the behaviour the test asserts."""
 
     injected: str  # what the test does to the system
-    expected: Outcome  # rejected and counted, recovered (back to normal), or failed safe
+    # rejected and counted, survived (flew on within bounds), recovered (back to normal),
+    # or failed safe
+    expected: Outcome
     asserted: str  # what the test checks, in a line
     data_lost: str = "none"  # what input or output may be lost meanwhile
 

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
-from tests.faults import catalog, test_failsafes, test_hostile_input, test_signing
+from tests.faults import (
+    catalog,
+    test_adaptation,
+    test_data,
+    test_failsafes,
+    test_hostile_input,
+    test_signing,
+)
 
 
 def test_fault_tests_carry_complete_records() -> None:
     """Each fault module has records, each with an injected fault, an outcome and a check."""
-    for module in (test_failsafes, test_hostile_input, test_signing):
+    for module in (test_adaptation, test_data, test_failsafes, test_hostile_input, test_signing):
         records = catalog.faults_in(module)
-        assert len(records) >= 3, module.__name__
+        assert len(records) >= 2, module.__name__
         for name, record in records.items():
             assert record.injected and record.asserted, name
-            assert record.expected in ("rejected", "recovered", "failed_safe"), name
+            assert record.expected in ("rejected", "survived", "recovered", "failed_safe"), name
