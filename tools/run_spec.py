@@ -23,6 +23,9 @@ class RunSpec:
     seed: int = 0
     controller: str = "adaptive"
     duration: float | None = None  # default: the scenario's
+    # Campaigns vary these; a scored run keeps the defaults (the scenario as written).
+    wind_scale: float = 1.0  # the scenario's disturbance ranges × this; 0: no disturbance
+    params: tuple[tuple[str, float], ...] = ()  # firmware parameters (NAME, value), set last
 
     @property
     def label(self) -> str:
@@ -30,9 +33,20 @@ class RunSpec:
         return f"{self.scenario}_{self.fidelity}_{self.controller}_{d}_s{self.seed}"
 
 
-def plant_config(scenario: Scenario, seed: int) -> PlantConfig:
-    """The default plant with the scenario's disturbance and the run's seed."""
-    config = dataclasses.replace(PlantConfig(), disturbance=scenario.disturbance)
+def plant_config(scenario: Scenario, seed: int, wind_scale: float = 1.0) -> PlantConfig:
+    """The default plant with the scenario's disturbance (its ranges scaled by
+    ``wind_scale``, about zero: the ranges are not all symmetric) and the run's seed."""
+    if not wind_scale >= 0.0:
+        raise ValueError(f"wind_scale: must be non-negative, got {wind_scale!r}")
+    d = scenario.disturbance
+    if wind_scale == 0.0:
+        d = dataclasses.replace(d, enabled=False)
+    elif wind_scale != 1.0:
+        d = dataclasses.replace(d, **{
+            name: tuple(wind_scale * v for v in getattr(d, name))
+            for name in ("force_min", "force_max", "torque_min", "torque_max")
+        })  # fmt: skip
+    config = dataclasses.replace(PlantConfig(), disturbance=d)
     return with_overrides(config, {"sim.seed": seed})
 
 

@@ -77,7 +77,7 @@ def run_inproc(
 ) -> tuple[dict, ErrorLog]:
     """Fly one run in process; returns (metrics.json content, the error log)."""
     scenario = load_scenario(spec.scenario)
-    config = plant_config(scenario, spec.seed)
+    config = plant_config(scenario, spec.seed, spec.wind_scale)
     truth = config.vehicle
     nominal = truth.with_mass_error(spec.mass_error)
     fw_config = firmware_config or FirmwareConfig()
@@ -88,6 +88,8 @@ def run_inproc(
     firmware = Firmware(nominal, fw_config, external_state=paper)
     if paper:
         load_param_file(firmware, PARAM_DIR / "paper.toml")
+    for name, value in spec.params:
+        firmware.params.set(name, value)
     plant = Plant(config)
 
     # Start hovering at the scenario's first reference, converged and armed in offboard.
@@ -138,6 +140,7 @@ def run_inproc(
     metrics = run_metrics(spec, scenario, log, duration, wall, {
         "mode": "inproc",
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
+        "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
         "estimates": _estimates(firmware),
     })  # fmt: skip
     return metrics, log

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 from tqdm import tqdm
 
 from ams_common.vehicle import VehicleParams
@@ -133,13 +134,14 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
             "generalized forces directly, which no actuator message carries); use --mode inproc"
         )
     scenario = load_scenario(spec.scenario)
-    config = plant_config(scenario, spec.seed)
+    config = plant_config(scenario, spec.seed, spec.wind_scale)
     truth = config.vehicle
     duration = spec.duration if spec.duration is not None else scenario.duration
     dt_us = config.sim.dt_us
     end_us = round(duration * 1e6)
     out.mkdir(parents=True, exist_ok=True)
     (out / "plant.toml").write_text(dump_config(config), encoding="utf-8")
+    (out / "params.toml").write_text(tomli_w.dumps(dict(spec.params)), encoding="utf-8")
     truth_path, setpoint_path = out / "truth.npy", out / "setpoints.npy"
     plant_port, ground_port, ground_local, gcs_local = free_udp_ports(4)
 
@@ -151,6 +153,7 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
             "--gcs", f"127.0.0.1:{ground_port}@{ground_local}",
             "--gcs", f"127.0.0.1:14550@{gcs_local}",  # a QGroundControl may watch
             "--mass-error", repr(spec.mass_error), "--controller", spec.controller,
+            "--param-file", str(out / "params.toml"),
             "--in-flight", "--setpoint-log", str(setpoint_path),
             "--tlog", str(out / "ams_fc.tlog"), "--stats", str(out / "fc_stats.json"),
         ])  # fmt: skip
@@ -185,6 +188,7 @@ def run_mavlink(spec: RunSpec, out: Path, progress: bool = False) -> tuple[dict,
     extra = {
         "mode": "mavlink",
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
+        "task_runs": {name: t["runs"] for name, t in stats["tasks"].items()},
         "links": {"plant": stats["plant"], "ground": stats["ground"]},
     }
     return run_metrics(spec, scenario, log, duration, wall, extra), log

@@ -1,0 +1,45 @@
+"""`ams-bench` smoke run: the quick sections, short runs; bench.json's schema, not timing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tools import bench
+
+
+def test_quick_sections_write_the_schema(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    argv = ["--only", "dynamics,tasks,rtf", "--duration", "4", "--rounds", "1"]
+    code = bench.main([*argv, "--repeat", "50", "--scenarios", "II", "--json", str(out)])
+    assert code == 0
+    result = json.loads(out.read_text())
+    assert result["errors"] == {}
+    assert {"forward_dynamics_api_us", "plant_step_us"} <= set(result["dynamics"])
+    tasks = result["tasks"]["tasks"]
+    assert {"estimator", "inner", "outer", "mixer"} <= set(tasks)
+    for t in tasks.values():
+        assert t["runs"] > 0 and t["cpu_mean_us"] > 0.0
+        assert t["cpu_us_per_sim_s"] == pytest.approx(t["cpu_mean_us"] * t["rate_hz"])
+    rtf = result["rtf"]["II"]
+    assert rtf["sim_time_s"] == 4.0
+    for mode in ("inproc", "mavlink"):
+        assert len(rtf[mode]["rounds"]) == 1 and rtf[mode]["best"] > 0.0
+    assert [t["what"] for t in result["targets"]] == [
+        "forward_dynamics µs", "RTF II in process", "RTF II MAVLink",
+    ]  # fmt: skip
+    assert all(isinstance(t["met"], bool) for t in result["targets"])
+    assert "RTF II mavlink" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--only", "nope"], ["--skip", "dynamics,tasks,rtf,rotorpy,realtime"], ["--rounds", "0"],
+     ["--duration", "-1"], ["--scenarios", "nope"]],
+)  # fmt: skip
+def test_bad_input_is_one_line_and_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench.main(argv)
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("ams-bench: error:")
