@@ -1,0 +1,92 @@
+"""Where a campaign's runs execute: local worker processes, or a Dask cluster.
+
+Both engines take the runs still to do and hand each finished result to ``record`` in the
+calling process, as it arrives — the caller is the only writer of the campaign's results,
+so a run counts once it is recorded, and a run that was in flight when the campaign
+stopped is simply done again on resume. On Ctrl-C (or SIGTERM, which ``ams-campaign``
+turns into the same interrupt) the workers are stopped before the interrupt propagates.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from tools.run_spec import RunSpec
+from tools.sitl import run_inproc
+
+__all__ = ["ENGINES", "RunTask", "fly", "run_dask", "run_local"]
+
+ENGINES = ("local", "dask")
+
+
+@dataclass(frozen=True)
+class RunTask:
+    index: int
+    spec: RunSpec
+    sample: dict  # the sampled inputs, as recorded with the result
+
+
+def fly(task: RunTask) -> dict:
+    """One run, in a worker. A run that fails (diverges, leaves the scoring window empty)
+    is a result of the campaign like any other: recorded with its error, not retried."""
+    record = {"index": task.index, "sample": task.sample}
+    try:
+        metrics, _ = run_inproc(task.spec)
+    except (RuntimeError, ValueError, FloatingPointError) as err:
+        return {**record, "error": f"{type(err).__name__}: {err}"}
+    return {**record, "metrics": metrics}
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches the whole process group: the parent alone decides, and terminates us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def run_local(tasks: Sequence[RunTask], workers: int, record: Callable[[dict], None]) -> None:
+    """``workers`` spawned processes (spawn: no forked copy of the parent's threads or
+    numba state), one run per task, results in the order they finish."""
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_sigint)
+    try:
+        for result in pool.imap_unordered(fly, tasks, chunksize=1):
+            record(result)
+        pool.close()
+    except BaseException:
+        pool.terminate()  # the interrupted runs are not recorded: resume does them again
+        raise
+    finally:
+        pool.join()
+
+
+def run_dask(
+    tasks: Sequence[RunTask],
+    workers: int,
+    record: Callable[[dict], None],
+    scheduler: str | None = None,
+) -> None:
+    """On the Dask cluster at ``scheduler`` (its workers need this project installed), or
+    on a LocalCluster of ``workers`` single-threaded processes when no address is given."""
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as err:
+        raise RuntimeError(f"--engine dask needs dask.distributed ({err})") from None
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+    try:
+        with Client(scheduler or cluster) as client:
+            # pure=False: two runs with equal inputs are still two runs of the campaign
+            futures = client.map(fly, list(tasks), pure=False)
+            try:
+                for future in as_completed(futures):
+                    record(future.result())
+            except BaseException:
+                client.cancel(futures)
+                raise
+    finally:
+        if cluster is not None:
+            cluster.close()
