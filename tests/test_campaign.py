@@ -45,7 +45,7 @@ def test_a_run_is_a_pure_function_of_seed_and_index():
     assert other.task(5).sample == s
 
 
-@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how):
     out, runs = tmp_path / "c", 6
     argv = [*SHORT, "--runs", str(runs), "--workers", "2", "--out", str(out)]

@@ -37,44 +37,55 @@ def _tips(q: np.ndarray, packed: np.ndarray) -> np.ndarray:
     return out
 
 
+_COLUMNS = 20  # the 19 of the time series, then the scored flag
+_CHUNK_ROWS = 8192  # rows allocated at a time: 1.3 MB, ~8 simulated seconds
+
+
 @dataclass
 class ErrorLog:
     """Per-step samples of a run; the errors (m and deg, CELLS order) follow at the end.
 
-    :meth:`add` runs every physics step, so it only keeps its arguments; forward kinematics
-    and errors are computed once, over the whole run, when asked for. The arrays handed to
-    :meth:`add` are kept, not copied: callers pass fresh ones and do not mutate them after
-    (the plant's ``state`` is a copy, a reference is built per call).
+    :meth:`add` runs every physics step, so it only copies its arguments into a table of
+    preallocated rows (160 bytes a step, so a 600 s run keeps 96 MB; keeping the step's
+    arrays themselves cost ~1.4 kB a step); forward kinematics and errors are computed
+    once, over the whole run, when asked for. The values are copied as they are, so the
+    series and the errors are what they would be from the arrays.
     """
 
     vehicle: VehicleParams
-    _steps: list[tuple[float, np.ndarray, Reference, np.ndarray, bool]] = field(
-        default_factory=list
-    )
+    _chunks: list[np.ndarray] = field(default_factory=list)
+    _rows: int = 0  # rows filled, over all chunks
     _series: np.ndarray | None = None  # the packed samples, until the next add
 
     def add(self, t: float, q: np.ndarray, ref: Reference, euler_cmd: np.ndarray, scored: bool):
-        self._steps.append((t, q, ref, euler_cmd, scored))
+        row = self._rows % _CHUNK_ROWS
+        if row == 0:  # columns 12 and 13 (desired roll and pitch of q_desired) stay zero
+            self._chunks.append(np.zeros((_CHUNK_ROWS, _COLUMNS)))
+        r = self._chunks[-1][row]
+        r[0] = t
+        r[1:9] = q
+        r[9:12] = ref.position
+        r[14] = ref.yaw
+        r[15:17] = ref.joints
+        r[17:19] = euler_cmd[0:2]
+        r[19] = scored
+        self._rows += 1
         self._series = None
+
+    def _table(self) -> np.ndarray:
+        if not self._chunks:
+            return np.zeros((0, _COLUMNS))
+        return np.concatenate(self._chunks)[: self._rows]
 
     def time_series(self) -> np.ndarray:
         """(n, 19): t, q (8), q_desired (8) = [p_d, 0, 0, ψ_d, ζ_d], φ_d, θ_d."""
         if self._series is None:
-            steps = self._steps
-            series = np.zeros((len(steps), 19))
-            if steps:
-                series[:, 0] = [s[0] for s in steps]
-                series[:, 1:9] = [s[1] for s in steps]
-                series[:, 9:12] = [s[2].position for s in steps]
-                series[:, 14] = [s[2].yaw for s in steps]
-                series[:, 15:17] = [s[2].joints for s in steps]
-                series[:, 17:19] = [s[3][0:2] for s in steps]
-            self._series = series
+            self._series = np.ascontiguousarray(self._table()[:, :19])
         return self._series
 
     def errors(self) -> np.ndarray:
         """(n_scored, 11): the signed errors of the scored steps, in CELLS order."""
-        scored = np.array([s[4] for s in self._steps], dtype=bool)
+        scored = self._table()[:, 19] != 0.0
         rows = self.time_series()[scored]
         q, q_des, euler_cmd = rows[:, 1:9], rows[:, 9:17], rows[:, 17:19]
         packed = rb.pack(self.vehicle)

@@ -74,8 +74,13 @@ def run_inproc(
     spec: RunSpec,
     firmware_config: FirmwareConfig | None = None,
     progress: bool = False,
+    log: ErrorLog | None = None,
 ) -> tuple[dict, ErrorLog]:
-    """Fly one run in process; returns (metrics.json content, the error log)."""
+    """Fly one run in process; returns (metrics.json content, the error log).
+
+    ``log`` (default: a new :class:`ErrorLog` of the true vehicle) receives every step's
+    sample; the memory benchmark passes one that also samples the process's RSS.
+    """
     scenario = load_scenario(spec.scenario)
     config = plant_config(scenario, spec.seed, spec.wind_scale)
     truth = config.vehicle
@@ -106,7 +111,7 @@ def run_inproc(
     steps = round(duration * 1e6 / dt_us)
     sp_period = round(1e6 / OFFBOARD_RATE_HZ)
     inner_period = firmware.scheduler.tasks[-1].period_us
-    log = ErrorLog(truth)
+    log = log if log is not None else ErrorLog(truth)
 
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
