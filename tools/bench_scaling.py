@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import tempfile
@@ -66,17 +67,27 @@ def measure_duration(scenario: str, durations: list[float], rounds: int) -> dict
 
 
 def measure_workers(scenario: str, workers: list[int], runs: int, duration: float) -> dict:
-    """Runs per minute of an ``runs``-run campaign, a fresh one per worker count."""
+    """Runs per minute of an ``runs``-run campaign, a fresh one per entry of ``workers``.
+
+    ``busy`` is the runs' own wall time over ``workers`` × the campaign's: how much of the
+    time the workers spent flying (the campaign's overhead is the rest). On a machine
+    shared with other users the runs themselves slow down (``mean_run_wall_s``), and the
+    load average says by how much the cores were asked for.
+    """
     config = CampaignConfig(scenario, seed=1, duration=duration)
     rows = []
     for k in workers:
+        load = os.getloadavg()[0]
         with tempfile.TemporaryDirectory(prefix="ams-scaling-") as tmp:
             start = time.perf_counter()
             store = run_campaign(config, runs, Path(tmp), workers=k)
             wall = time.perf_counter() - start
-        failed = sum("error" in r for r in store.records.values())
-        rows.append({"workers": k, "wall_s": wall, "runs_per_min": 60.0 * runs / wall,
-                     "failed": failed})  # fmt: skip
+        flown = [r["metrics"]["wall_time_s"] for r in store.records.values() if "metrics" in r]
+        rows.append({
+            "workers": k, "wall_s": wall, "runs_per_min": 60.0 * runs / wall,
+            "mean_run_wall_s": float(np.mean(flown)), "busy": sum(flown) / (k * wall),
+            "failed": runs - len(flown), "load_average": [load, os.getloadavg()[0]],
+        })  # fmt: skip
     base = rows[0]["runs_per_min"] / rows[0]["workers"]
     for row in rows:
         row["efficiency"] = row["runs_per_min"] / (base * row["workers"])
@@ -130,13 +141,13 @@ def _table(kind: str, r: dict) -> str:
         lines.append(f"\nfit: wall = {1e3 * r['slope_wall_s_per_sim_s']:.1f} ms × T + "
                      f"{r['intercept_s']:.2f} s")  # fmt: skip
     elif kind == "workers":
-        lines = [
-            "| workers | wall s | runs/min | efficiency | failed |",
-            "|---:|---:|---:|---:|---:|",
-        ]
+        lines = ["| workers | wall s | runs/min | efficiency | s per run | busy | load | failed |",
+                 "|---:|---:|---:|---:|---:|---:|---|---:|"]  # fmt: skip
         for w in r["rows"]:
+            load = "{:.1f} → {:.1f}".format(*w["load_average"])
             lines.append(f"| {w['workers']} | {w['wall_s']:.1f} | {w['runs_per_min']:.1f} | "
-                         f"{w['efficiency']:.2f} | {w['failed']} |")  # fmt: skip
+                         f"{w['efficiency']:.2f} | {w['mean_run_wall_s']:.2f} | {w['busy']:.2f} | "
+                         f"{load} | {w['failed']} |")  # fmt: skip
     else:
         full, thin = r["full_log"]["rss_mb"], r["thinned_log"]["rss_mb"]
         lines = ["| simulated s | RSS MB, full log | RSS MB, log thinned to 1 Hz |",
