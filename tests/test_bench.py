@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tools import bench
+from tools import bench, bench_scaling
 
 
 def test_quick_sections_write_the_schema(tmp_path, capsys):
@@ -43,3 +43,14 @@ def test_bad_input_is_one_line_and_exit_2(argv, capsys):
         bench.main(argv)
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("ams-bench: error:")
+
+
+def test_scaling_tables_run_short():
+    """The scaling measurements' code paths (docs/performance.md), with seconds, not minutes."""
+    memory = bench_scaling.measure_memory("II", duration=3.5, every_s=1.0, wind=0.0)
+    for name in ("full_log", "thinned_log"):
+        samples = memory[name]["rss_mb"]
+        assert [round(t) for t, _ in samples] == [0, 1, 2, 3]  # every simulated second
+        assert all(rss > 0.0 for _, rss in samples)
+    line = bench_scaling.measure_duration("II", [3.5, 4.0], rounds=1)
+    assert len(line["wall_s"]) == 2 and line["max_relative_residual"] >= 0.0
