@@ -45,8 +45,13 @@ def test_a_run_is_a_pure_function_of_seed_and_index():
     assert other.task(5).sample == s
 
 
-@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how):
+@pytest.mark.parametrize(
+    ("how", "code", "says"),
+    [("SIGINT", 130, "the same command continues it"),
+     ("SIGTERM", 130, "the same command continues it"),
+     ("SIGKILL a worker", 1, "a worker process died")],
+)  # fmt: skip
+def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how, code, says):
     out, runs = tmp_path / "c", 6
     argv = [*SHORT, "--runs", str(runs), "--workers", "2", "--out", str(out)]
     cmd = [sys.executable, "-m", "tools.campaign", *argv]
@@ -57,12 +62,15 @@ def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
             time.sleep(0.05)
         workers = psutil.Process(proc.pid).children(recursive=True)
-        proc.send_signal(how)
+        if how == "SIGKILL a worker":
+            workers[-1].send_signal(signal.SIGKILL)
+        else:
+            proc.send_signal(getattr(signal, how))
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode == 130, err
-    assert "the same command continues it" in err
+    assert proc.returncode == code, err
+    assert says in err and len(err.strip().splitlines()) == 1
     done = _indices(out)
     assert 1 <= len(done) < runs and len(set(done)) == len(done)
     _, alive = psutil.wait_procs(workers, timeout=10)
