@@ -160,7 +160,8 @@ def targets(results: dict) -> list[Target]:
     found = []
     if "dynamics" in results:
         us = results["dynamics"]["forward_dynamics_api_us"]
-        found.append(Target("forward_dynamics µs", us, 10.0, at_most=True))
+        limit = bench_dynamics.TARGETS_US["forward_dynamics_api_us"]
+        found.append(Target("forward_dynamics µs", us, limit, at_most=True))
     for name, r in results.get("rtf", {}).items():
         found.append(Target(f"RTF {name} in process", r["inproc"]["best"], 50.0, at_most=False))
         found.append(Target(f"RTF {name} MAVLink", r["mavlink"]["best"], 20.0, at_most=False))

@@ -24,6 +24,9 @@ from sim_plant.contact import new_anchors
 from sim_plant.integrator import rk4_step
 from sim_plant.plant import Plant, PlantState
 
+# Issue "Plant physics" (and issue 6 for forward_dynamics), µs per call.
+TARGETS_US = {"forward_dynamics_api_us": 10.0, "rk4_step_kernel_us": 50.0, "plant_step_us": 50.0}
+
 
 def _us_per_call(
     fn: Callable[[], object], number: int, setup: Callable[[], None] = lambda: None
@@ -81,10 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeat < 4:
         parser.error("--repeat must be at least 4")
     figures = run(args.repeat)
-    targets = {"forward_dynamics_api_us": 10.0, "rk4_step_kernel_us": 50.0, "plant_step_us": 50.0}
     print(f"{'what':32s} {'µs/call':>9s} {'target':>8s}")
     for name, value in figures.items():
-        target = targets.get(name)
+        target = TARGETS_US.get(name)
         mark = "" if target is None else f"{target:8.1f} {'ok' if value <= target else 'MISSED'}"
         print(f"{name:32s} {value:9.2f} {mark}")
     if args.json:

@@ -109,8 +109,10 @@ class RunStore:
                     f"{out} holds another campaign ({definition}): use another --out, or the "
                     "same scenario, seed, fidelity, controller, duration and ranges"
                 )
-        else:
-            definition.write_text(json.dumps(config.to_json(), indent=2), encoding="utf-8")
+        else:  # written whole or not at all: a kill here must not leave half a definition
+            partial = definition.with_suffix(".json.partial")
+            partial.write_text(json.dumps(config.to_json(), indent=2), encoding="utf-8")
+            os.replace(partial, definition)
         self.records = self._load()
 
     def _load(self) -> dict[int, dict]:
@@ -222,8 +224,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         wind = _pair(a.wind_range, "--wind-range")
         if wind[0] < 0.0:
             raise ValueError("--wind-range: must be non-negative")
-        firmware = Firmware(VehicleParams(), FirmwareConfig())
-        params = tuple(_param_range(text, firmware) for text in a.param)
+        params = ()
+        if a.param:  # each range checked by the firmware's own parameter validation
+            firmware = Firmware(VehicleParams(), FirmwareConfig())
+            params = tuple(_param_range(text, firmware) for text in a.param)
     except ValueError as err:
         p.error(str(err))
     a.config = CampaignConfig(
