@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import sys
+import types
 
 import pytest
 
@@ -54,3 +56,24 @@ def test_scaling_tables_run_short():
         assert all(rss > 0.0 for _, rss in samples)
     line = bench_scaling.measure_duration("II", [3.5, 4.0], rounds=1)
     assert len(line["wall_s"]) == 2 and line["max_relative_residual"] >= 0.0
+
+
+def test_realtime_section_reports_what_measure_returns(monkeypatch):
+    """The wiring to tools.bench_realtime.measure (its own branch): a stand-in module."""
+    calls = []
+
+    def measure(duration_s: float) -> dict:
+        calls.append(duration_s)
+        return {"deadline_misses": 0, "p99_jitter_us": 12.0, "max_late_us": 90.0}
+
+    monkeypatch.setitem(sys.modules, "tools.bench_realtime", types.SimpleNamespace(measure=measure))
+    result = bench.run_bench(bench.BenchConfig(sections=("realtime",), duration=0.5))
+    assert calls == [0.5] and result["errors"] == {}
+    assert result["realtime"]["p99_jitter_us"] == 12.0
+    assert "realtime max_late_us" in bench.format_table(result)
+
+    monkeypatch.setitem(
+        sys.modules, "tools.bench_realtime", types.SimpleNamespace(measure=lambda d: {})
+    )
+    result = bench.run_bench(bench.BenchConfig(sections=("realtime",), duration=0.5))
+    assert "no ['deadline_misses', 'max_late_us', 'p99_jitter_us']" in result["errors"]["realtime"]

@@ -219,8 +219,9 @@ def format_table(results: dict) -> str:
         rows.append(
             ("ams / RotorPy wall time", ratio, f"(ams RTF {r['ams_real_time_factor']:.1f})")
         )
-    for key, value in results.get("realtime", {}).items():
-        rows.append((f"realtime {key}", f"{value:g}", ""))
+    for key, value in results.get("realtime", {}).items():  # measure() may add its own keys
+        shown = f"{value:g}" if isinstance(value, int | float) else str(value)
+        rows.append((f"realtime {key}", shown, ""))
     lines = [f"{'what':40s} {'value':>10s}  unit"] + [f"{w:40s} {v:>10s}  {u}" for w, v, u in rows]
     if results.get("targets"):
         lines += ["", f"{'target':40s} {'value':>10s}  {'limit':>8s}  met"]
