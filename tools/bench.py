@@ -51,6 +51,7 @@ SECTIONS = ("dynamics", "tasks", "rtf", "rotorpy", "realtime")
 _DEFAULT_DURATION_S = 10.0  # tasks, rotorpy and realtime, unless --duration
 _FIDELITY = "firmware"  # issue 6 times the flight as it really runs: rotors, sensors, EKF
 _MASS_ERROR = -0.2
+_REALTIME_KEYS = ("deadline_misses", "p99_jitter_us", "max_late_us")
 
 
 @dataclass(frozen=True)
@@ -143,7 +144,7 @@ def _realtime(cfg: BenchConfig) -> dict:
             raise
         raise RuntimeError("tools.bench_realtime not available") from None
     figures = module.measure(cfg.sim_seconds())
-    missing = {"deadline_misses", "p99_jitter_us", "max_late_us"} - set(figures)
+    missing = set(_REALTIME_KEYS) - set(figures)
     if missing:
         raise RuntimeError(f"tools.bench_realtime.measure: no {sorted(missing)} in its result")
     return dict(figures)
@@ -219,9 +220,10 @@ def format_table(results: dict) -> str:
         rows.append(
             ("ams / RotorPy wall time", ratio, f"(ams RTF {r['ams_real_time_factor']:.1f})")
         )
-    for key, value in results.get("realtime", {}).items():  # measure() may add its own keys
-        shown = f"{value:g}" if isinstance(value, int | float) else str(value)
-        rows.append((f"realtime {key}", shown, ""))
+    realtime = results.get("realtime", {})
+    for key in _REALTIME_KEYS:  # bench.json keeps whatever else measure() reports
+        if key in realtime:
+            rows.append((f"realtime {key}", f"{realtime[key]:g}", ""))
     lines = [f"{'what':40s} {'value':>10s}  unit"] + [f"{w:40s} {v:>10s}  {u}" for w, v, u in rows]
     if results.get("targets"):
         lines += ["", f"{'target':40s} {'value':>10s}  {'limit':>8s}  met"]
