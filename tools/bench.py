@@ -40,6 +40,7 @@ from pathlib import Path
 
 from tools import bench_dynamics
 from tools.bench_rotorpy import fly_rotorpy
+from tools.interrupts import sigterm_as_interrupt
 from tools.run_spec import RunSpec
 from tools.scenario import load_scenario
 from tools.sitl import run_inproc
@@ -283,7 +284,8 @@ def _parse(argv: list[str] | None) -> tuple[BenchConfig, Path]:
 def main(argv: list[str] | None = None) -> int:
     cfg, out = _parse(argv)
     try:
-        results = run_bench(cfg, log=lambda s: print(s, file=sys.stderr, flush=True))
+        with sigterm_as_interrupt():
+            results = run_bench(cfg, log=lambda s: print(s, file=sys.stderr, flush=True))
     except KeyboardInterrupt:  # run_mavlink has stopped its children in its finally
         print("ams-bench: interrupted", file=sys.stderr)
         return 130

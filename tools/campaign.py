@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ from ams_common.vehicle import VehicleParams
 from ams_fc.firmware import Firmware, FirmwareConfig
 from tools.campaign_engines import ENGINES, RunTask, run_dask, run_local
 from tools.campaign_report import write_report
+from tools.interrupts import sigterm_as_interrupt
 from tools.run_spec import RunSpec
 from tools.scenario import load_scenario, scenario_names
 
@@ -236,18 +236,14 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return a
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM stops a campaign as Ctrl-C does: workers first
-
-
 def main(argv: list[str] | None = None) -> int:
     a = _parse(argv)
     out = Path(a.out)
-    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        store = run_campaign(
-            a.config, a.runs, out, a.workers, a.engine, a.scheduler, sys.stderr.isatty()
-        )
+        with sigterm_as_interrupt():  # SIGTERM stops a campaign as Ctrl-C does: workers first
+            store = run_campaign(
+                a.config, a.runs, out, a.workers, a.engine, a.scheduler, sys.stderr.isatty()
+            )
     except KeyboardInterrupt:
         done = len(RunStore(out, a.config).records)
         print(f"ams-campaign: interrupted with {done} runs recorded in {out}; the same "
@@ -256,8 +252,6 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, ValueError) as err:
         print(f"ams-campaign: {err}", file=sys.stderr)
         return 1
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     records = [store.records[i] for i in range(a.runs)]
     summary = write_report(records, load_scenario(a.scenario), out, figures=not a.no_figures)
     print(summary)
