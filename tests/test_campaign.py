@@ -14,6 +14,7 @@ import numpy as np
 import psutil
 import pytest
 
+from tools import campaign_engines
 from tools.campaign import CampaignConfig, ParamRange, RunStore, main, run_campaign
 from tools.campaign_report import summarise, write_report
 from tools.scenario import CELLS, load_scenario
@@ -144,3 +145,11 @@ def test_bad_input_is_one_line_and_exit_2(extra, capsys, tmp_path):
         main(["II", "--runs", "2", "--out", str(tmp_path), *extra])
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("ams-campaign: error:")
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(campaign_engines, "_CONNECT_TIMEOUT_S", 1.0)
+    argv = [*SHORT, "--runs", "1", "--out", str(tmp_path), "--engine", "dask"]
+    assert main([*argv, "--scheduler", "tcp://127.0.0.1:9"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ams-campaign: --scheduler tcp://127.0.0.1:9:") and "\n" not in err

@@ -25,6 +25,7 @@ from tools.sitl import run_inproc
 __all__ = ["ENGINES", "RunTask", "fly", "run_dask", "run_local"]
 
 ENGINES = ("local", "dask")
+_CONNECT_TIMEOUT_S = 30.0  # to reach a Dask scheduler (a LocalCluster is local: immediate)
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,11 @@ def run_dask(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
         )
     try:
-        with Client(scheduler or cluster) as client:
+        try:
+            client = Client(scheduler or cluster, timeout=_CONNECT_TIMEOUT_S)
+        except OSError as err:  # no scheduler at that address, or it did not answer in time
+            raise RuntimeError(f"--scheduler {scheduler}: {err}") from None
+        with client:
             # pure=False: two runs with equal inputs are still two runs of the campaign
             futures = client.map(fly, list(tasks), pure=False)
             try:
