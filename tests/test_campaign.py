@@ -77,7 +77,7 @@ def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how
     _, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, "worker processes left running"
 
-    assert main([*argv, "--workers", "1"]) == 0  # resume, here in process
+    assert main(argv) == 0  # the same command resumes it (here called in process)
     indices = _indices(out)
     assert sorted(indices) == list(range(runs))  # none lost, none repeated
     assert indices[: len(done)] == done  # the runs recorded before were kept, not re-flown
