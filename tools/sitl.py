@@ -76,14 +76,17 @@ def run_inproc(
     firmware_config: FirmwareConfig | None = None,
     progress: bool = False,
     observer: Callable[[Firmware, Plant], None] | None = None,
+    log: ErrorLog | None = None,
 ) -> tuple[dict, ErrorLog]:
     """Fly one run in process; returns (metrics.json content, the error log).
 
     ``observer(firmware, plant)`` is called after every step (tests and tools watching the
-    adaptive estimates or the state over a run; it must not change either).
+    adaptive estimates or the state over a run; it must not change either). ``log``
+    (default: a new :class:`ErrorLog` of the true vehicle) receives every step's sample;
+    the memory benchmark passes one that also samples the process's RSS.
     """
     scenario = load_scenario(spec.scenario)
-    config = plant_config(scenario, spec.seed)
+    config = plant_config(scenario, spec.seed, spec.wind_scale)
     truth = config.vehicle
     nominal = truth.with_mass_error(spec.mass_error)
     fw_config = firmware_config or FirmwareConfig()
@@ -94,6 +97,8 @@ def run_inproc(
     firmware = Firmware(nominal, fw_config, external_state=paper)
     if paper:
         load_param_file(firmware, PARAM_DIR / "paper.toml")
+    for name, value in spec.params:
+        firmware.params.set(name, value)
     plant = Plant(config)
 
     # Start hovering at the scenario's first reference, converged and armed in offboard.
@@ -110,7 +115,7 @@ def run_inproc(
     steps = round(duration * 1e6 / dt_us)
     sp_period = round(1e6 / OFFBOARD_RATE_HZ)
     inner_period = firmware.scheduler.tasks[-1].period_us
-    log = ErrorLog(truth)
+    log = log if log is not None else ErrorLog(truth)
 
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
@@ -146,6 +151,7 @@ def run_inproc(
     metrics = run_metrics(spec, scenario, log, duration, wall, {
         "mode": "inproc",
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
+        "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
         "estimates": _estimates(firmware),
     })  # fmt: skip
     return metrics, log
