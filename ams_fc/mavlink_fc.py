@@ -52,7 +52,7 @@ from types import FrameType
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_common.realtime import request_fifo_priority
+from ams_common.realtime import freeze_heap, request_fifo_priority
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import ground_alignment, in_flight_alignment
@@ -899,6 +899,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ams-fc: warm-up {spent:.2f} s", file=sys.stderr, flush=True)
     except RuntimeError as err:  # parameters the synthetic hover cannot arm with
         print(f"ams-fc: warm-up skipped: {err}", file=sys.stderr, flush=True)
+    freeze_heap()  # the start-up's objects out of the collector's reach (no 40 ms pauses)
     return process.run()
 
 

@@ -54,7 +54,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.npy_log import NpyLog
-from ams_common.realtime import request_fifo_priority
+from ams_common.realtime import freeze_heap, request_fifo_priority
 from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
@@ -857,6 +857,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ams-plant: {setup.description}", flush=True)
         if process.options.realtime:
             print(f"ams-plant: {request_fifo_priority()}", flush=True)
+        freeze_heap()  # no full-collection pauses over the start-up's objects
         link = stack.enter_context(
             UdpEndpoint.client(*setup.fc, system_id=SYSTEM_ID, component_id=COMPONENT_ID)
         )
