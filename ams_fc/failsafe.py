@@ -7,8 +7,8 @@ Each failure has a threshold and an action parameter (group ``FS``):
 ==================  =========================================================  ==============
 failure             declared when                                              action
 ==================  =========================================================  ==============
-``sensors stale``   a sensor flag of the estimate (``no_imu``, ``no_aiding``,  FS_SENS_ACT:
-                    ``no_encoders``) persists FS_SENS_TO (0.2 s) — on top of   land (on the
+``sensors stale``   a sensor flag of the estimate (``no_imu``, ``no_aiding``)   FS_SENS_ACT:
+                    persists FS_SENS_TO (0.2 s) — on top of                    land (on the
                     the estimator's own time-outs (EKF_HL_TO 0.05 s, ...)      estimate) or
                                                                                terminate;
                                                                                no IMU: always
@@ -23,6 +23,9 @@ failure             declared when                                              a
                     design while it is flown), or tilted beyond FS_DIV_TILT
                     (60°), for FS_DIV_T (0.3 s); or it is not finite
 ==================  =========================================================  ==============
+
+The arm's encoders (``no_encoders``, ``rejecting:encoders``) are no failure of the vehicle:
+they stay in the estimate's health and in the pre-arm check, but ground no flight.
 
 A failure is reported once when it starts; it can be reported again only after it has
 cleared (the geofence after the vehicle is back inside), so an operator who takes over
@@ -43,7 +46,10 @@ from ams_fc.topics import TrajectorySetpoint, VehicleState
 __all__ = ["FailsafeConfig", "FailsafeMonitor", "Failure"]
 
 Action = Literal["land", "hold", "terminate"]
-SENSOR_FLAGS = frozenset({"no_imu", "no_aiding", "no_encoders"})
+SENSOR_FLAGS = frozenset({"no_imu", "no_aiding"})
+# The arm's own sensor: without it the arm is blind, the vehicle is not — its flags stay in
+# the estimate's health (and the pre-arm check) but ground no flight.
+ARM_FLAGS = frozenset({"no_encoders", "rejecting:encoders"})
 
 
 @dataclass(frozen=True)
@@ -106,7 +112,7 @@ class FailsafeMonitor:
         """The first new failure at ``now_us``, or None."""
         c = self.config
         sensor_flags = sorted(state.flags & SENSOR_FLAGS)
-        other_flags = sorted(state.flags - SENSOR_FLAGS)
+        other_flags = sorted(state.flags - SENSOR_FLAGS - ARM_FLAGS)
         candidates = (
             (
                 "sensors",

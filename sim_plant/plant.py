@@ -80,6 +80,10 @@ class PlantStats:
     rejected_commands: int = 0  # malformed commands refused (ValueError raised to the caller)
 
 
+#: Pitch beyond which the Euler-angle state is too near its singularity to integrate.
+_PITCH_LIMIT = np.radians(89.5)
+
+
 class Plant:
     def __init__(self, config: PlantConfig | None = None) -> None:
         self.config = config or PlantConfig()
@@ -165,6 +169,12 @@ class Plant:
             x = rk4_step(x, u, self._mode, self._dt / n, self._anchors, *self._kargs)
         if not all_finite(x):
             raise FloatingPointError(f"plant state diverged at t = {self._t_us} us")
+        if abs(x[4]) > _PITCH_LIMIT:
+            raise FloatingPointError(
+                f"the vehicle tumbled at t = {self._t_us * 1e-6:.3f} s: pitch "
+                f"{np.degrees(x[4]):.1f}° (the Z-Y-X Euler model is singular at ±90°; past "
+                f"±{np.degrees(_PITCH_LIMIT):.0f}° it no longer integrates)"
+            )
         self._x = x
         self._t_us += self._dt_us
         self.stats.steps += 1

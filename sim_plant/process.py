@@ -137,6 +137,10 @@ class TruthLog(NpyLog):
 # ---------------------------------------------------------------------------------------------
 
 
+#: Exit status of a run whose simulated vehicle was lost (diverged, tumbled).
+LOST_EXIT = 3
+
+
 @dataclass(frozen=True)
 class PayloadEvent:
     """At simulated time ``t_us`` the gripper takes a point payload of ``mass`` kg.
@@ -245,7 +249,9 @@ class _StopRequestedError(Exception):
 
 @dataclass(frozen=True)
 class RunResult:
-    """How a run ended. ``status``: done, stopped, link lost, no controller, plant failed."""
+    """How a run ended. ``status``: done, stopped, link lost, no controller, vehicle lost
+    (exit status LOST_EXIT: the simulated vehicle diverged or tumbled — the flight's
+    outcome), plant failed."""
 
     exit_code: int  # 0 done, 1 link or plant failure, 128 + signal number when stopped
     status: str
@@ -325,7 +331,10 @@ class PlantProcess:
             code, status, reason = 1, "link lost", str(err)
         except NoControllerError as err:
             code, status, reason = 1, "no controller", str(err)
-        except (FloatingPointError, ValueError) as err:  # diverged, or truth left the models
+        except FloatingPointError as err:  # the vehicle left what the model integrates
+            code, status = LOST_EXIT, "vehicle lost"
+            reason = f"vehicle lost at t = {self.plant.t_us * 1e-6:.3f} s: {err}"
+        except ValueError as err:  # the truth left what the sensor models and codecs take
             code, status = 1, "plant failed"
             reason = f"plant failed at t = {self.plant.t_us * 1e-6:.3f} s: {err}"
         finally:
@@ -862,7 +871,7 @@ def main(argv: list[str] | None = None) -> int:
             UdpEndpoint.client(*setup.fc, system_id=SYSTEM_ID, component_id=COMPONENT_ID)
         )
         result = process.run(link, log)
-    if result.exit_code == 1:
+    if result.exit_code in (1, LOST_EXIT):
         print(f"ams-plant: {result.reason}", file=sys.stderr)
     print(summary_line(result, process.stats, link.stats), flush=True)
     if process.options.realtime:

@@ -55,6 +55,14 @@ class GroundError(RuntimeError):
     """A failure reported as one line and exit status 1."""
 
 
+class VehicleFailsafeError(GroundError):
+    """The vehicle left OFFBOARD on a failsafe of its own (exit status 3): the flight's
+    outcome, not a fault of the ground script."""
+
+
+FAILSAFE_EXIT = 3
+
+
 def result_name(result: int) -> str:
     """MAV_RESULT value → its name (``MAV_RESULT_DENIED``)."""
     entry = mavlink.enums["MAV_RESULT"].get(result)
@@ -114,6 +122,8 @@ class OffboardClient:
         self.heartbeat: mavlink.MAVLink_heartbeat_message | None = None
         self.landed_state: int | None = None
         self.prearm_ok = False
+        self.failsafe = ""  # the vehicle's last failsafe announcement (STATUSTEXT)
+        self._failsafe_id = 0
         self.heartbeat_ms: int | None = None  # vehicle time when the latest heartbeat came
         self.acks: dict[int, mavlink.MAVLink_command_ack_message] = {}
         self.summary = Summary()
@@ -146,6 +156,12 @@ class OffboardClient:
             self.prearm_ok = bool(m.onboard_control_sensors_health & bit)
         elif kind == "STATUSTEXT":
             self.log(f"vehicle: {m.text}")
+            # A long text comes in chunks of one id (MAVLink 2): keep the failsafe's whole.
+            chunk_id = int(getattr(m, "id", 0))
+            if m.text.startswith("Failsafe"):
+                self.failsafe, self._failsafe_id = m.text, chunk_id
+            elif chunk_id and chunk_id == self._failsafe_id:
+                self.failsafe += m.text
         elif kind in CLOCK_MESSAGES and (self.time_ms is None or m.time_boot_ms > self.time_ms):
             self.time_ms = m.time_boot_ms
             self.on_tick(m.time_boot_ms)
@@ -304,7 +320,10 @@ def _fly_scenario(c: OffboardClient, duration: float) -> None:
         fresh = c.heartbeat_ms is not None and c.heartbeat_ms > c.t_start_ms
         if fresh and (c.main_mode() != PX4_MAIN_OFFBOARD or not c.armed()):
             mode = mavutil.mode_string_v10(c.heartbeat)
-            raise GroundError(f"the vehicle left OFFBOARD (mode {mode}, armed {c.armed()})")
+            left = f"the vehicle left OFFBOARD (mode {mode}, armed {c.armed()})"
+            if c.failsafe:
+                raise VehicleFailsafeError(f"{left}: {c.failsafe}")
+            raise GroundError(left)
 
 
 def _land_and_disarm(c: OffboardClient, land_timeout: float) -> None:
@@ -379,6 +398,9 @@ def main(argv: list[str] | None = None) -> int:
             args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log, key
         )
         s = fly(client, duration, not args.no_land, args.land_timeout, args.in_flight)
+    except VehicleFailsafeError as exc:
+        print(f"ams-ground: failsafe: {exc}", file=sys.stderr, flush=True)
+        return FAILSAFE_EXIT
     except GroundError as exc:
         print(f"ams-ground: error: {exc}", file=sys.stderr, flush=True)
         return 1

@@ -72,6 +72,16 @@ class ErrorLog:
         self._rows += 1
         self._series = None
 
+    def score_all(self) -> None:
+        """Score every step: a run lost before its scoring window is scored over what it
+        flew (the run's metrics say so)."""
+        for chunk in self._chunks:
+            chunk[:, 19] = 1.0
+
+    @property
+    def any_scored(self) -> bool:
+        return bool(np.any(self._table()[:, 19] != 0.0))
+
     def _table(self) -> np.ndarray:
         if not self._chunks:
             return np.zeros((0, _COLUMNS))

@@ -117,6 +117,8 @@ def run_inproc(
     inner_period = firmware.scheduler.tasks[-1].period_us
     log = log if log is not None else ErrorLog(truth)
 
+    failsafe: str | None = None  # the first failsafe of the flight, if any
+    lost: str | None = None  # why the simulated vehicle was lost, if it was
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
     # period before t = 0), the vehicle armed and in offboard as a ground script leaves it.
@@ -133,10 +135,16 @@ def run_inproc(
             firmware.advance_to(0)  # the estimator publishes its first state
             firmware.start_in_flight(0)
         firmware.advance_to(t_us)
+        if failsafe is None and firmware.commander.failsafe is not None:
+            failsafe = f"{firmware.commander.failsafe} (t = {t_us * 1e-6:.2f} s)"
         if scenario.payload_mass and t_us == round(scenario.payload_time * 1e6):
             plant.set_vehicle(truth.with_payload(scenario.payload_mass))
         command = _command(firmware, paper)
-        samples = plant.step(command)
+        try:
+            samples = plant.step(command)
+        except FloatingPointError as err:  # the vehicle diverged or tumbled: an outcome
+            lost = f"vehicle lost at t = {plant.t_us * 1e-6:.3f} s: {err}"
+            break
         if observer is not None:
             observer(firmware, plant)
 
@@ -147,9 +155,16 @@ def run_inproc(
             t, plant.state[0:8], scenario.reference(t, truth), euler_cmd, t >= scenario.score_start
         )
     wall = time.perf_counter() - wall
+    score_start = scenario.score_start
+    if lost is not None and not log.any_scored:
+        log.score_all()
+        score_start = 0.0
 
     metrics = run_metrics(spec, scenario, log, duration, wall, {
         "mode": "inproc",
+        "failsafe": failsafe,
+        "lost": lost,
+        "scored_from_s": score_start,
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
         "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
         "estimates": _estimates(firmware),
@@ -308,6 +323,10 @@ def _main(argv: list[str] | None) -> int:
                     f"real-time factor {metrics['real_time_factor']:.1f}×"
                 )
                 print(format_table(title, metrics, paper))
+                if metrics.get("failsafe"):  # scored as flown: up to the failsafe, and after
+                    print(f"  ! the flight ended in a failsafe: {metrics['failsafe']}")
+                if metrics.get("lost"):
+                    print(f"  ! {metrics['lost']} (scored from t = {metrics['scored_from_s']} s)")
                 print(f"  → {out}/metrics.json\n")
                 results.append(metrics)
     if len(results) > 1:

@@ -39,6 +39,8 @@ from ams_common.vehicle import VehicleParams
 from ams_fc.flight_log import attitude_setpoints
 from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import dump_config
+from sim_plant.process import LOST_EXIT
+from tools.ground import FAILSAFE_EXIT
 from tools.metrics import ErrorLog
 from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import Scenario, load_scenario
@@ -72,6 +74,8 @@ class _Children:
     def __init__(self, out: Path) -> None:
         self.out = out
         self.procs: dict[str, subprocess.Popen] = {}
+        self.failsafe = ""  # the ground's failsafe line, if the flight ended in one
+        self.lost = ""  # the plant's line, if the simulated vehicle was lost
         self._files: list = []
 
     def start(self, name: str, module: str, args: list[str]) -> None:
@@ -98,16 +102,27 @@ class _Children:
             time.sleep(0.05)
 
     def failed(self) -> str | None:
-        """The first child that exited with an error, named with its last output line."""
+        """The first child that exited with an error, named with its last output line.
+
+        The ground script ending on the vehicle's failsafe (exit status FAILSAFE_EXIT) is
+        the flight's outcome, not a failure of the run: it is kept in ``failsafe`` and the
+        plant flies on to the end of the scenario (the FC lands the vehicle)."""
         for name, proc in self.procs.items():
             code = proc.poll()
+            if name == "ground" and code == FAILSAFE_EXIT:
+                self.failsafe = self.failsafe or self.last_line(name)
+                continue
+            if name == "plant" and code == LOST_EXIT:  # also an outcome: scored as flown
+                self.lost = self.lost or self.last_line(name, containing="vehicle lost at")
+                continue
             if code not in (None, 0):
                 return f"{name} exited with status {code}: {self.last_line(name)}"
         return None
 
-    def last_line(self, name: str) -> str:
+    def last_line(self, name: str, containing: str = "") -> str:
+        """The child's last non-empty output line (that contains ``containing``)."""
         lines = (self.out / f"{name}.log").read_text(encoding="utf-8", errors="replace")
-        lines = [ln for ln in lines.splitlines() if ln.strip()]
+        lines = [ln for ln in lines.splitlines() if ln.strip() and containing in ln]
         return lines[-1] if lines else "(no output)"
 
     def stop(self, name: str, timeout: float = 10.0) -> None:
@@ -203,11 +218,18 @@ def run_mavlink(
     finally:
         children.close()
 
-    log = _score(scenario, truth, np.load(truth_path), np.load(setpoint_path), end_us)
+    rows = np.load(truth_path)
+    # A vehicle lost before the scoring window is scored over what it flew (marked "lost").
+    lost_early = bool(children.lost) and rows["t_us"][-1] * 1e-6 < scenario.score_start
+    score_start = 0.0 if lost_early else scenario.score_start
+    log = _score(scenario, truth, rows, np.load(setpoint_path), end_us, score_start)
     stats = json.loads((out / "fc_stats.json").read_text(encoding="utf-8"))
     plant_stats = json.loads((out / "plant_stats.json").read_text(encoding="utf-8"))
     extra = {
         "mode": "mavlink",
+        "failsafe": children.failsafe.removeprefix("ams-ground: failsafe: ") or None,
+        "lost": children.lost.removeprefix("ams-plant: ") or None,
+        "scored_from_s": score_start,
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
         "task_runs": {name: t["runs"] for name, t in stats["tasks"].items()},
         "links": {"plant": stats["plant"], "ground": stats["ground"]},
@@ -244,7 +266,7 @@ def _wait_for_plant(
             if rows != done:
                 bar.update(rows - done)
                 done, last_change, limit = rows, time.monotonic(), _STALL_TIMEOUT_S
-            if children.procs["plant"].poll() == 0:
+            if children.procs["plant"].poll() in (0, LOST_EXIT):
                 break
             if time.monotonic() - last_change > limit:
                 raise RuntimeError(
@@ -253,7 +275,7 @@ def _wait_for_plant(
                 )
             time.sleep(_POLL_S)
     rows = _rows(truth_path)
-    if rows < steps:
+    if rows < steps and not children.lost:
         raise RuntimeError(f"plant stopped after {rows} of {steps} steps")
 
 
@@ -263,6 +285,7 @@ def _score(
     truth: np.ndarray,
     setpoint_rows: np.ndarray,
     end_us: int,
+    score_start: float,
 ) -> ErrorLog:
     """The in-process runner's errors from the logs: the state after each step, against
     the reference then and the attitude command the firmware held over that step."""
@@ -278,7 +301,5 @@ def _score(
         j = int(held[k - 1])
         euler_cmd = commands[j].euler_at(t_us)[0] if j >= 0 else np.zeros(3)
         t = t_us * 1e-6
-        log.add(
-            t, truth["q"][k], scenario.reference(t, vehicle), euler_cmd, t >= scenario.score_start
-        )
+        log.add(t, truth["q"][k], scenario.reference(t, vehicle), euler_cmd, t >= score_start)
     return log
