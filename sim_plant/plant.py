@@ -171,9 +171,9 @@ class Plant:
             raise FloatingPointError(f"plant state diverged at t = {self._t_us} us")
         if abs(x[4]) > _PITCH_LIMIT:
             raise FloatingPointError(
-                f"the vehicle tumbled at t = {self._t_us * 1e-6:.3f} s: pitch "
-                f"{np.degrees(x[4]):.1f}° (the Z-Y-X Euler model is singular at ±90°; past "
-                f"±{np.degrees(_PITCH_LIMIT):.0f}° it no longer integrates)"
+                f"the vehicle tumbled at t = {self._t_us * 1e-6:.3f} s: pitch went past "
+                f"±{np.degrees(_PITCH_LIMIT):.1f}° from {np.degrees(self._x[4]):.1f}° (the "
+                f"Z-Y-X Euler model is singular at ±90°)"
             )
         self._x = x
         self._t_us += self._dt_us
