@@ -127,3 +127,18 @@ def test_physical_wind_pushes_through_drag():
     for _ in range(2000):
         calm.step(command)
     assert abs(calm.state[8]) < 1e-9
+
+
+def test_a_tumble_past_the_euler_singularity_is_a_clear_error():
+    """Z-Y-X Euler angles end at θ = ±90° (conventions.md): a vehicle pitching through it
+    is lost — a FloatingPointError saying so, not a state of garbage."""
+    config = with_overrides(PlantConfig(), {"disturbance.enabled": False})
+    plant = Plant(config)
+    q = np.zeros(8)
+    q[2], q[4] = 2.0, np.radians(89.0)
+    qd = np.zeros(8)
+    qd[4] = 20.0  # rad/s of pitch rate: past 89.5° within a step
+    plant.reset(PlantState(q, qd))
+    with pytest.raises(FloatingPointError, match=r"tumbled .* pitch went past ±89.5° from 89.0°"):
+        for _ in range(10):
+            plant.step(RotorCommand(np.zeros(4), np.zeros(2)))
