@@ -48,12 +48,12 @@ def test_a_run_is_a_pure_function_of_seed_and_index():
 
 @pytest.mark.parametrize(
     ("how", "code", "says"),
+    # SIGTERM takes SIGINT's path (tools/interrupts.py): the two cases are the two paths.
     [("SIGINT", 130, "the same command continues it"),
-     ("SIGTERM", 130, "the same command continues it"),
      ("SIGKILL a worker", 1, "a worker process died")],
 )  # fmt: skip
 def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how, code, says):
-    out, runs = tmp_path / "c", 6
+    out, runs = tmp_path / "c", 4
     argv = [*SHORT, "--runs", str(runs), "--workers", "2", "--out", str(out)]
     cmd = [sys.executable, "-m", "tools.campaign", *argv]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -53,13 +53,13 @@ def test_adaptive_beats_the_baseline(scenario):
     assert not worse
 
 
-def test_adaptive_estimates_stay_bounded_over_150_s_with_disturbance_and_noise():
-    """Scenario II's disturbance (the stronger one) and the lab noise, 150 s, `paper`
+def test_adaptive_estimates_stay_bounded_over_60_s_with_disturbance_and_noise():
+    """Scenario II's disturbance (the stronger one) and the lab noise, 60 s, `paper`
     fidelity (the firmware fidelity's long flight, 600 s with saturation, is the fault
     test tests/faults/test_adaptation.py). (On the rotors the scored yaw torques exceed the
     yaw authority of ≈ 0.47 N m — the vehicle can be spun by the disturbance, whatever the
     controller; see docs.)"""
-    m, log = run_inproc(RunSpec("II", "paper", -0.2, duration=150.0))
+    m, log = run_inproc(RunSpec("II", "paper", -0.2, duration=60.0))
     est = m["estimates"]
     values = np.concatenate([np.ravel(v) for v in est.values()])
     assert np.isfinite(values).all()

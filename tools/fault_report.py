@@ -4,7 +4,7 @@ the system survived, whether it recovered or failed safe, and what data was lost
     python -m tools.fault_report [--stress-s 600] [--json FILE] [-k EXPR]
 
 It runs ``tests/faults`` with pytest (the long stress flight at ``--stress-s`` simulated
-seconds, 600 by default, instead of the suite's 120) and joins each test's result with the
+seconds, 600 by default, instead of the suite's 60) and joins each test's result with the
 ``@fault`` record it carries (``tests/faults/catalog.py``): the record says what the test
 injects and which outcome it asserts; pytest says whether the assertion held. A fault
 whose test fails is reported FAILED with the first line of the failure.

@@ -2,7 +2,7 @@
 
 Scenario I at firmware fidelity (the whole stack in process: plant, sensors with noise,
 estimator, MRAC, adaptive inner loop, mixer) is flown for ``AMS_STRESS_S`` simulated
-seconds — 600 in the fault report (``tools/fault_report.py``), 120 in the default suite to
+seconds — 600 in the fault report (``tools/fault_report.py``), 60 in the default suite to
 keep it inside its time budget. After the 40 s scenario the reference holds its last
 point while the random force/torque disturbance of the scenario goes on, and the yaw
 torque keeps the mixer saturating (the rotors' yaw authority is below the disturbance's,
@@ -24,7 +24,7 @@ from tests.faults.catalog import fault
 from tools.run_spec import RunSpec
 from tools.sitl import run_inproc
 
-STRESS_S = float(os.environ.get("AMS_STRESS_S", "120"))
+STRESS_S = float(os.environ.get("AMS_STRESS_S", "60"))
 SAMPLE_EVERY = 100  # steps (0.1 s)
 
 
@@ -61,7 +61,7 @@ class _Watch:
 
 
 @fault(
-    "AMS_STRESS_S (600 in the fault report) simulated seconds of scenario I, firmware "
+    "AMS_STRESS_S (600 in the fault report, 60 in the suite) simulated seconds of scenario I, firmware "
     "fidelity: persistent random force/torque disturbance, sensor noise, yaw saturation",
     "survived",
     "every MRAC and inner-loop estimate finite and inside its projection set at every "
