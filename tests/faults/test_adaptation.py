@@ -61,8 +61,9 @@ class _Watch:
 
 
 @fault(
-    "AMS_STRESS_S (600 in the fault report, 60 in the suite) simulated seconds of scenario I, firmware "
-    "fidelity: persistent random force/torque disturbance, sensor noise, yaw saturation",
+    "AMS_STRESS_S (600 in the fault report, 60 in the suite) simulated seconds of "
+    "scenario I, firmware fidelity: persistent random force/torque disturbance, sensor "
+    "noise, yaw saturation",
     "survived",
     "every MRAC and inner-loop estimate finite and inside its projection set at every "
     "sample, saturation present, the late error no larger than the early one, no failsafe",
