@@ -2,7 +2,8 @@
 
     ams-sitl SCENARIO [--mode mavlink|inproc] [--fidelity paper|firmware[,…]]
              [--mass-error D[,…]] [--seed N] [--controller adaptive|baseline]
-             [--duration S] [--out DIR]
+             [--duration S] [--out DIR] [--realtime] [--plant-timeout S]
+             [--plant-link-loss P --plant-link-jitter-ms J …] [--ground-link-… ]
 
 SCENARIO is a name from tools/scenarios (I, II, …), a TOML path, or ``all`` (I and II).
 Several fidelities and mass errors may be given comma-separated; every combination is
@@ -43,10 +44,11 @@ from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
 from tools.metrics import ErrorLog, format_table
+from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
 from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, Scenario, load_scenario, scenario_names
-from tools.sitl_mavlink import run_mavlink
+from tools.sitl_mavlink import NetemSpec, run_mavlink
 
 __all__ = ["RunSpec", "main", "run_inproc", "setpoint"]
 
@@ -202,6 +204,15 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="--mode mavlink on the wall clock: the plant paced at 1 kHz with the latest "
         "command (no lockstep), the FC measuring its tasks' lateness (metrics: realtime)",
     )
+    for link in ("plant", "ground"):  # network faults (--mode mavlink): a tools.netem relay
+        add_fault_options(p, f"{link}-link-", f"the {link} link (--mode mavlink)")
+    p.add_argument(
+        "--plant-timeout",
+        type=float,
+        metavar="S",
+        help="lockstep: the plant's wall seconds without an answer before it resends "
+        "(ams-plant --timeout; default 2): a lossy plant link recovers that fast",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", choices=["adaptive", "baseline"], default="adaptive")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
@@ -228,6 +239,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
             raise ValueError("--seed: must be non-negative")
         if args.realtime and args.mode != "mavlink":
             raise ValueError("--realtime: only with --mode mavlink (in process is lockstep)")
+        args.netem = NetemSpec(
+            fault_from_args(args, "plant_link_"), fault_from_args(args, "ground_link_"), args.seed
+        )
+        if args.netem.links() and args.mode != "mavlink":
+            raise ValueError("--plant-link-*/--ground-link-*: only with --mode mavlink")
+        if args.plant_timeout is not None and not 0.0 < args.plant_timeout <= 3600.0:
+            raise ValueError("--plant-timeout: must be in (0, 3600] s")
     except ValueError as err:
         p.error(str(err))
     return args
@@ -276,7 +294,9 @@ def _main(argv: list[str] | None) -> int:
                 progress = sys.stderr.isatty()
                 try:
                     if args.mode == "mavlink" and fidelity == "firmware":
-                        metrics, log = run_mavlink(spec, out, progress, realtime=args.realtime)
+                        metrics, log = run_mavlink(
+                            spec, out, progress, args.realtime, args.netem, args.plant_timeout
+                        )
                     else:
                         metrics, log = run_inproc(spec, progress=progress)
                 except (RuntimeError, ValueError, FloatingPointError) as err:

@@ -17,6 +17,11 @@ every step (``truth.npy``) and the outer loop's attitude setpoints (``setpoints.
 directory keeps everything: both logs, the FC's telemetry log (``ams_fc.tlog``), its
 counters (``fc_stats.json``) and each process's output (``*.log``).
 
+Network faults (``netem``, docs/network_faults.md): a :mod:`tools.netem` relay process on the
+plant link (the plant sends to the relay, the relay to the FC's plant port) and/or on the
+offboard ground link (the FC sends to the relay, the relay to the ground's port); replies
+come back through it. Its counters land in ``netem_<link>.json`` and the metrics.
+
 Every child is killed on failure, time-out or Ctrl-C; a failure names the process and the
 last line it printed.
 """
@@ -29,6 +34,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,14 +45,29 @@ from ams_fc.flight_log import attitude_setpoints
 from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import dump_config
 from tools.metrics import ErrorLog
+from tools.netem import LinkFault, fault_args
 from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import Scenario, load_scenario
 
-__all__ = ["run_mavlink", "stop_process"]
+__all__ = ["NetemSpec", "run_mavlink", "stop_process"]
 
 _START_TIMEOUT_S = 60.0  # wall seconds for the processes to find each other
 _STALL_TIMEOUT_S = 30.0  # wall seconds without simulated progress
 _POLL_S = 0.2
+_HOST = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class NetemSpec:
+    """Network faults for a run: a relay on each link that has a (non-clean) fault."""
+
+    plant: LinkFault | None = None  # plant ⇄ FC: forward = sensors, back = actuator commands
+    ground: LinkFault | None = None  # FC ⇄ ams-ground: forward = telemetry, back = setpoints
+    seed: int = 0
+
+    def links(self) -> dict[str, LinkFault]:
+        faults = {"plant": self.plant, "ground": self.ground}
+        return {name: f for name, f in faults.items() if f is not None and not f.clean}
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
@@ -136,12 +157,19 @@ def _rows(path: Path) -> int:
 
 
 def run_mavlink(
-    spec: RunSpec, out: Path, progress: bool = False, realtime: bool = False
+    spec: RunSpec,
+    out: Path,
+    progress: bool = False,
+    realtime: bool = False,
+    netem: NetemSpec | None = None,
+    plant_timeout_s: float | None = None,
 ) -> tuple[dict, ErrorLog]:
     """Fly one run as three processes; returns (metrics.json content, the error log).
 
     ``realtime``: the plant steps on the wall clock with the latest command (no lockstep)
     and the FC measures its tasks' start lateness; the metrics gain a ``realtime`` entry.
+    ``netem``: relays injecting network faults (the metrics gain their counters, ``netem``).
+    ``plant_timeout_s``: the plant's lockstep resend time-out (``ams-plant --timeout``).
     """
     if spec.fidelity != "firmware":
         raise ValueError(
@@ -157,14 +185,26 @@ def run_mavlink(
     out.mkdir(parents=True, exist_ok=True)
     (out / "plant.toml").write_text(dump_config(config), encoding="utf-8")
     truth_path, setpoint_path = out / "truth.npy", out / "setpoints.npy"
-    plant_port, ground_port, ground_local, gcs_local = free_udp_ports(4)
+    plant_port, ground_port, ground_local, gcs_local, *relay_ports = free_udp_ports(6)
+    netem = netem or NetemSpec()
+    relays = netem.links()
+    # Where the plant and the FC send: the relay's port on a faulty link, else the peer's.
+    send_to = {"plant": plant_port, "ground": ground_port}
 
     children = _Children(out)
     wall = time.perf_counter()
     try:
+        for (name, fault), port in zip(relays.items(), relay_ports, strict=False):
+            children.start(f"netem_{name}", "tools.netem", [
+                "--listen", f"{_HOST}:{port}", "--to", f"{_HOST}:{send_to[name]}",
+                *fault_args(fault), "--seed", str(netem.seed),
+                "--stats", str(out / f"netem_{name}.json"),
+            ])  # fmt: skip
+            children.wait_for_line(f"netem_{name}", "ams-netem: relaying", _START_TIMEOUT_S)
+            send_to[name] = port
         children.start("fc", "ams_fc.mavlink_fc", [
             "--bind", "127.0.0.1", "--plant-port", str(plant_port),
-            "--gcs", f"127.0.0.1:{ground_port}@{ground_local}",
+            "--gcs", f"127.0.0.1:{send_to['ground']}@{ground_local}",
             "--gcs", f"127.0.0.1:14550@{gcs_local}",  # a QGroundControl may watch
             "--mass-error", repr(spec.mass_error), "--controller", spec.controller,
             "--in-flight", "--setpoint-log", str(setpoint_path),
@@ -178,13 +218,14 @@ def run_mavlink(
             "--timeout", repr(_START_TIMEOUT_S),
         ])  # fmt: skip
         plant_args = [
-            "--fc", f"127.0.0.1:{plant_port}", "--config", str(out / "plant.toml"),
+            "--fc", f"127.0.0.1:{send_to['plant']}", "--config", str(out / "plant.toml"),
             "--start", "hover", "--position", _csv(scenario.initial_position()),
             "--zeta-rad", _csv(scenario.initial_joints(truth)),
             # one step more than the scored duration: the state *at* the end is scored too
             "--duration", repr((end_us + dt_us) * 1e-6),
             "--wait-for-fc", "--truth-log", str(truth_path),
             "--stats", str(out / "plant_stats.json"), *(["--realtime"] if realtime else []),
+            *(["--timeout", repr(plant_timeout_s)] if plant_timeout_s is not None else []),
         ]  # fmt: skip
         if scenario.payload_mass:
             plant_args += ["--payload-mass", repr(scenario.payload_mass),
@@ -197,6 +238,8 @@ def run_mavlink(
         cpu = {name: children.cpu_seconds(name) for name in ("fc", "ground")}
         children.stop("ground")
         children.stop("fc")  # SIGTERM: the FC closes its logs
+        for name in relays:
+            children.stop(f"netem_{name}")  # SIGTERM: the relay writes its counters
     finally:
         children.close()
 
@@ -214,6 +257,11 @@ def run_mavlink(
     extra["cpu_s_per_sim_s"] = {
         name: None if seconds is None else seconds / duration for name, seconds in cpu.items()
     }
+    if relays:
+        extra["netem"] = {
+            name: json.loads((out / f"netem_{name}.json").read_text(encoding="utf-8"))
+            for name in relays
+        }
     if realtime:
         extra["realtime"] = {
             "tasks": stats["tasks"],
