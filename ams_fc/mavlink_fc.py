@@ -703,13 +703,12 @@ class FcProcess:
                 self.input.rejections.add("HIL_SENSOR.time_usec", "not_increasing")
             if self._held_us is None:
                 self._reply(t_us)
+            elif not self._seeded:
+                self._retry_alignment(t_us)
             return
         elif fw.params.generation != self._applied_generation and not fw.commander.armed:
             self._restart(t_us, "Parameters applied (firmware rebuilt while disarmed)")
-        for m in measurements + self.input.drain(t_us):
-            if isinstance(m, PoseMeasurement | GpsMeasurement):
-                self._seed(m)
-            fw.push(m)
+        self._push(measurements + self.input.drain(t_us))
         self.protocol.home = self.input.home
         self.protocol.sensors_seen |= self.input.sensors_seen
         wall_clock = None
@@ -732,6 +731,21 @@ class FcProcess:
         else:
             self._reply(t_us)
         self.protocol.flush_events()
+
+    def _push(self, measurements: list[Measurement]) -> None:
+        for m in measurements:
+            if isinstance(m, PoseMeasurement | GpsMeasurement):
+                self._seed(m)
+            self.fw.push(m)
+
+    def _retry_alignment(self, t_us: int) -> None:
+        """--in-flight, held at ``t_us`` without the pose or the encoders to align on (lost
+        on the way): the plant repeats its t = 0 messages, so take what came with this
+        repeat and run the held instant again."""
+        self._push(self.input.drain(t_us))
+        if self._seeded:
+            self.fw.scheduler.reset(t_us)
+            self.fw.scheduler.run_due(t_us)  # the estimator publishes the aligned state
 
     def _run_on_wall_clock(self) -> None:
         """--realtime with a silent plant: advance the firmware to the wall clock, so that

@@ -93,7 +93,6 @@ __all__ = [
 DEFAULT_FC = ("127.0.0.1", 14560)  # PX4's UDP simulator port; the FC binds it
 SYSTEM_ID = 1
 COMPONENT_ID = 51  # the simulator's component id on the link (docs/mavlink.md example)
-_HilSensor = mavlink.MAVLink_hil_sensor_message
 _WAIT_SLICE_S = 0.05  # longest uninterrupted wait: bounds the reaction to SIGINT/SIGTERM
 _HELLO_INTERVAL_S = 0.1  # --wait-for-fc: how often the t = 0 HIL_SENSOR is repeated
 _US = 1_000_000
@@ -353,11 +352,11 @@ class PlantProcess:
                 stats.lateness_us.append(max(0.0, time.monotonic() - pace0 - k * dt_s) * 1e6)
             if opts.sensor_faults:
                 samples = without_faulty(samples, opts.sensor_faults, t_us)
-            hil = self._send_step(link, t_us, samples)
+            sent = self._send_step(link, t_us, samples)
             if lockstep:
-                answer = self._await_answer(link, t_us, hil)
+                answer = self._await_answer(link, t_us, sent)
             elif opts.wait_for_fc and not started:
-                answer = self._await_answer(link, t_us, hil, first=True)
+                answer = self._await_answer(link, t_us, sent, first=True)
                 started, lockstep = True, not opts.realtime
                 pace0 = time.monotonic() - dt_s  # a realtime clock starts with the FC: step 1 now
             else:
@@ -381,9 +380,10 @@ class PlantProcess:
             k += 1
 
     # -- sending ----------------------------------------------------------------------------
-    def _send_step(self, link: UdpEndpoint, t_us: int, samples: list[Sample]) -> _HilSensor:
-        """Send what is due at ``t_us``, HIL_SENSOR last; return that HIL_SENSOR."""
+    def _send_step(self, link: UdpEndpoint, t_us: int, samples: list[Sample]) -> list[Any]:
+        """Send what is due at ``t_us``, HIL_SENSOR last; return the messages sent."""
         hil: dict[str, Any] = {}
+        sent: list[Any] = []
         for s in samples:
             if isinstance(s, ImuSample):
                 hil["accel"], hil["gyro"] = s.accel, s.gyro
@@ -394,23 +394,26 @@ class PlantProcess:
                 hil["pressure_alt_m"] = s.altitude_m
                 hil["temperature_c"] = s.temperature_c
             elif isinstance(s, MocapSample):
-                self._send(link, self._encode_mocap, s)
+                sent += self._send(link, self._encode_mocap, s)
             elif isinstance(s, GpsSample):
-                self._send(link, self._encode_gps, s)
+                sent += self._send(link, self._encode_gps, s)
             elif isinstance(s, EncoderSample):
-                self._send(link, mm.encode_arm_encoders, s.t_us, s.angles)
+                sent += self._send(link, mm.encode_arm_encoders, s.t_us, s.angles)
         if t_us % self._truth_period_us == 0:
-            self._send(link, self._encode_truth, t_us)
+            sent += self._send(link, self._encode_truth, t_us)
         sensor = self._encode(lambda: mm.encode_hil_sensor(t_us, **hil))
         if sensor is None:
             sensor = mm.encode_hil_sensor(t_us)  # the time beacon must go out regardless
         link.send(sensor)
-        return sensor
+        return [*sent, sensor]
 
-    def _send(self, link: UdpEndpoint, encoder: Callable[..., Any], *args: Any) -> None:
+    def _send(self, link: UdpEndpoint, encoder: Callable[..., Any], *args: Any) -> list[Any]:
+        """Encode and send one message; ``[message]``, or ``[]`` if a codec refused it."""
         message = self._encode(lambda: encoder(*args))
-        if message is not None:
-            link.send(message)
+        if message is None:
+            return []
+        link.send(message)
+        return [message]
 
     def _encode(self, build: Callable[[], Any]) -> Any:
         """``build()``, or ``None`` (counted, reported once per field) if a codec refuses."""
@@ -474,7 +477,7 @@ class PlantProcess:
             raise _StopRequestedError
 
     def _await_answer(
-        self, link: UdpEndpoint, t_us: int, hil: _HilSensor, *, first: bool = False
+        self, link: UdpEndpoint, t_us: int, sent: list[Any], *, first: bool = False
     ) -> RotorCommand | None:
         """Lockstep: block until the FC answers the HIL_SENSOR of ``t_us``.
 
@@ -484,9 +487,15 @@ class PlantProcess:
         most; then :class:`LinkLostError`. Returns ``None`` for a malformed answer: the FC
         did answer, so the step goes ahead with the command held.
 
-        ``first`` (``wait_for_fc``, nobody answered yet): the HIL_SENSOR is repeated every
-        ``_HELLO_INTERVAL_S``, for an FC that is still starting up, until one answers or
-        ``connect_timeout_s`` has passed (:class:`NoControllerError`).
+        ``sent`` are the step's messages, HIL_SENSOR last. A resend is that HIL_SENSOR only:
+        the aiding samples before it were fused already or are lost for good, like any
+        sample on a lossy link (fusing one twice would overweight it).
+
+        ``first`` (``wait_for_fc``, nobody answered yet): the t = 0 messages are all
+        repeated every ``_HELLO_INTERVAL_S``, for an FC that is still starting up, until one
+        answers or ``connect_timeout_s`` has passed (:class:`NoControllerError`). All of
+        them: an FC starting in flight aligns on the t = 0 pose and encoders, so a lost
+        one must come again or the start would wait for ever.
         """
         opts, stats = self.options, self.stats
         interval = _HELLO_INTERVAL_S if first else opts.timeout_s
@@ -510,7 +519,8 @@ class PlantProcess:
                     raise LinkLostError(
                         self._stopped_answering(t_us, resends, stats.stale_answers - stale_before)
                     )
-                link.send(hil)
+                for message in sent if first else sent[-1:]:
+                    link.send(message)
                 resends += 1
                 stats.resends += 1
                 deadline = now + interval
