@@ -553,6 +553,7 @@ class FcProcess:
         self._seeded = False
         self._applied_generation = firmware.params.generation
         self._last_sensor_wall = -math.inf
+        self._last_sensor_us = 0  # time_usec of the HIL_SENSOR that arrived last
         # --realtime: wall clock (µs) minus simulated time, the smallest seen — the sensor
         # message that travelled fastest. Lateness is measured against that mapping, so it
         # is what the link and this process add (jitter), not a constant offset.
@@ -679,6 +680,7 @@ class FcProcess:
             self.input.ignored["HIL_SENSOR(id!=0)"] += 1
             return
         self._last_sensor_wall = time.monotonic()
+        self._last_sensor_us = int(msg.time_usec)
         self._step(msg)
 
     def _step(self, msg: mavlink.MAVLink_message) -> None:
@@ -704,7 +706,7 @@ class FcProcess:
             if self._held_us is None:
                 self._reply(t_us)
             elif not self._seeded:
-                self._retry_alignment(t_us)
+                self._retry_alignment(t_us, measurements)
             return
         elif fw.params.generation != self._applied_generation and not fw.commander.armed:
             self._restart(t_us, "Parameters applied (firmware rebuilt while disarmed)")
@@ -738,12 +740,13 @@ class FcProcess:
                 self._seed(m)
             self.fw.push(m)
 
-    def _retry_alignment(self, t_us: int) -> None:
+    def _retry_alignment(self, t_us: int, imu: list[Measurement]) -> None:
         """--in-flight, held at ``t_us`` without the pose or the encoders to align on (lost
         on the way): the plant repeats its t = 0 messages, so take what came with this
-        repeat and run the held instant again."""
+        repeat (``imu``: its HIL_SENSOR's samples) and run the held instant again."""
         self._push(self.input.drain(t_us))
-        if self._seeded:
+        if self._seeded:  # the estimator starts over from the alignment: give it the IMU
+            self._push(imu)
             self.fw.scheduler.reset(t_us)
             self.fw.scheduler.run_due(t_us)  # the estimator publishes the aligned state
 
@@ -753,8 +756,14 @@ class FcProcess:
         to the plant (a one-way failure may let them through)."""
         if not self._started or self._held_us is not None or math.isinf(self._wall_offset_us):
             return
-        now_us = self._wall_clock()
-        if now_us - self.fw.scheduler.now_us < _REALTIME_SILENCE_US:
+        # Silent = no HIL_SENSOR has *arrived* for a while, and the clock moves on from the
+        # last one by the silence. Not the wall clock mapped by the fastest message ever
+        # (what lateness is measured on): on a link with jitter, or from a plant running
+        # behind, the stream flows later than that, and a clock run ahead to it would refuse
+        # every sample still in flight.
+        silence_us = round((time.monotonic() - self._last_sensor_wall) * 1e6)
+        now_us = self._last_sensor_us + silence_us
+        if min(silence_us, now_us - self.fw.scheduler.now_us) < _REALTIME_SILENCE_US:
             return
         try:
             self.fw.advance_to(now_us, wall_clock=self._wall_clock)

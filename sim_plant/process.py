@@ -193,7 +193,8 @@ class ProcessStats:
     steps: int = 0
     free_run_steps: int = 0  # stepped on the wall clock before the FC's first answer
     answers: int = 0  # valid HIL_ACTUATOR_CONTROLS applied
-    stale_answers: int = 0  # answers stamped before the step they would answer (dropped)
+    stale_answers: int = 0  # lockstep: stamped before the step they would answer; realtime:
+    # stamped before the newest command applied (a reordered link) — dropped either way
     rejected_answers: int = 0  # malformed HIL_ACTUATOR_CONTROLS (command held)
     resends: int = 0  # HIL_SENSOR sent again after a lockstep timeout
     ignored_messages: int = 0  # other message types from the FC
@@ -296,6 +297,7 @@ class PlantProcess:
         self._warned: set[str] = set()
         self._stop_signal: int | None = None
         self._wall0 = 0.0  # monotonic start of run(): the connect timeout counts from here
+        self._newest_answer_us = -1  # paced steps: time_usec of the newest command applied
 
     def request_stop(self, signum: int) -> None:
         """Ask the loop to end at its next check (safe to call from a signal handler)."""
@@ -553,17 +555,29 @@ class PlantProcess:
     ) -> RotorCommand | None:
         """Wall-clock pacing: collect answers until ``deadline`` (monotonic s).
 
-        Returns the latest valid answer received, or ``None``. ``stop_early`` returns at
+        Returns the newest valid answer received, or ``None``. ``stop_early`` returns at
         the first valid answer (the free run ends there and lockstep begins).
+
+        Newest by its ``time_usec``, not by arrival: on a link that reorders, an answer to
+        an older HIL_SENSOR may arrive after a newer one, and applying it would step the
+        rotors back to an older decision. Such an answer is dropped (``stale``). The FC's
+        clock never goes back (it answers an older HIL_SENSOR with its newest outputs, and
+        after running on its wall clock it steps again only on newer sensor time), so the
+        largest stamp is its newest decision.
         """
         latest = None
         while True:
             self._check_stop()
             self._receive(link, min(max(0.0, deadline - time.monotonic()), _WAIT_SLICE_S))
             while self._inbox:
-                command = self._decode(self._inbox.popleft())
+                msg = self._inbox.popleft()
+                if msg.time_usec < self._newest_answer_us:
+                    self.stats.stale_answers += 1
+                    continue
+                command = self._decode(msg)
                 if command is not None:
                     latest = command
+                    self._newest_answer_us = int(msg.time_usec)
             if (latest is not None and stop_early) or time.monotonic() >= deadline:
                 return latest
 
