@@ -213,6 +213,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="lockstep: the plant's wall seconds without an answer before it resends "
         "(ams-plant --timeout; default 2): a lossy plant link recovers that fast",
     )
+    p.add_argument(
+        "--plant-resends",
+        type=int,
+        metavar="N",
+        help="lockstep: resends of one HIL_SENSOR before the plant gives up (ams-plant "
+        "--resends; default 3)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", choices=["adaptive", "baseline"], default="adaptive")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
@@ -246,6 +253,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
             raise ValueError("--plant-link-*/--ground-link-*: only with --mode mavlink")
         if args.plant_timeout is not None and not 0.0 < args.plant_timeout <= 3600.0:
             raise ValueError("--plant-timeout: must be in (0, 3600] s")
+        if args.plant_resends is not None and not 0 <= args.plant_resends <= 1000:
+            raise ValueError("--plant-resends: must be in [0, 1000]")
     except ValueError as err:
         p.error(str(err))
     return args
@@ -295,8 +304,9 @@ def _main(argv: list[str] | None) -> int:
                 try:
                     if args.mode == "mavlink" and fidelity == "firmware":
                         metrics, log = run_mavlink(
-                            spec, out, progress, args.realtime, args.netem, args.plant_timeout
-                        )
+                            spec, out, progress, args.realtime, args.netem,
+                            args.plant_timeout, args.plant_resends,
+                        )  # fmt: skip
                     else:
                         metrics, log = run_inproc(spec, progress=progress)
                 except (RuntimeError, ValueError, FloatingPointError) as err:

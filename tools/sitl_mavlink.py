@@ -163,13 +163,15 @@ def run_mavlink(
     realtime: bool = False,
     netem: NetemSpec | None = None,
     plant_timeout_s: float | None = None,
+    plant_resends: int | None = None,
 ) -> tuple[dict, ErrorLog]:
     """Fly one run as three processes; returns (metrics.json content, the error log).
 
     ``realtime``: the plant steps on the wall clock with the latest command (no lockstep)
     and the FC measures its tasks' start lateness; the metrics gain a ``realtime`` entry.
     ``netem``: relays injecting network faults (the metrics gain their counters, ``netem``).
-    ``plant_timeout_s``: the plant's lockstep resend time-out (``ams-plant --timeout``).
+    ``plant_timeout_s``, ``plant_resends``: the plant's lockstep resend time-out and how
+    many resends it makes before giving up (``ams-plant --timeout``, ``--resends``).
     """
     if spec.fidelity != "firmware":
         raise ValueError(
@@ -226,6 +228,7 @@ def run_mavlink(
             "--wait-for-fc", "--truth-log", str(truth_path),
             "--stats", str(out / "plant_stats.json"), *(["--realtime"] if realtime else []),
             *(["--timeout", repr(plant_timeout_s)] if plant_timeout_s is not None else []),
+            *(["--resends", str(plant_resends)] if plant_resends is not None else []),
         ]  # fmt: skip
         if scenario.payload_mass:
             plant_args += ["--payload-mass", repr(scenario.payload_mass),
