@@ -26,6 +26,7 @@ one line ``ams-ground: error: …`` and exit status 1. SIGINT stops it (status 1
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Callable
@@ -48,6 +49,7 @@ PX4_MAIN_OFFBOARD = 6
 # Position, velocity, acceleration and yaw used; yaw rate ignored (PX4's 0x0800).
 TYPE_MASK_PVA_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 PRESTREAM_S = 0.5  # simulated seconds of setpoints before the OFFBOARD switch
+COMMAND_RETRY_S = 0.5  # wall seconds before a COMMAND_LONG is sent again (MAVSDK's default)
 CLOCK_MESSAGES = frozenset({"ATTITUDE", "LOCAL_POSITION_NED"})
 
 
@@ -193,14 +195,30 @@ class OffboardClient:
 
     # -- commands ------------------------------------------------------------------------
     def command(self, command: int, *params: float) -> int:
-        """COMMAND_LONG and its COMMAND_ACK's result (bounded by ``timeout``)."""
+        """COMMAND_LONG and its COMMAND_ACK's result (bounded by ``timeout``).
+
+        Sent again every ``COMMAND_RETRY_S`` without an answer, with ``confirmation``
+        counting up, as MAVSDK and QGroundControl do: on a lossy link the command or its
+        ACK may be lost, and the commands used here are idempotent (arming an armed
+        vehicle, setting the mode it is in, landing while landing are all accepted).
+        """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         sys_id, comp_id = self.target
-        self.acks.pop(command, None)
-        self.conn.mav.command_long_send(sys_id, comp_id, command, 0, *p)
         name = mavlink.enums["MAV_CMD"][command].name
-        ack = self.wait(f"COMMAND_ACK of {name}", lambda: self.acks.get(command), self.timeout)
-        return ack.result
+        self.acks.pop(command, None)
+        deadline = time.monotonic() + self.timeout
+        for confirmation in range(256):
+            self.conn.mav.command_long_send(sys_id, comp_id, command, confirmation, *p)
+            wait = min(COMMAND_RETRY_S, deadline - time.monotonic())
+            with contextlib.suppress(GroundError):
+                ack = self.wait(f"COMMAND_ACK of {name}", lambda: self.acks.get(command), wait)
+                return ack.result
+            if time.monotonic() >= deadline:
+                break
+        raise GroundError(
+            f"timed out after {self.timeout:g} s waiting for COMMAND_ACK of {name} "
+            f"({confirmation + 1} sends)"
+        )
 
     def expect_accepted(self, what: str, command: int, *params: float) -> None:
         """Send a command; GroundError naming the result unless ACCEPTED."""

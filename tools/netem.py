@@ -3,7 +3,7 @@ jitter, reordering and duplication, no root (docs/network_faults.md).
 
     python -m tools.netem --listen HOST:PORT --to HOST:PORT [--loss P] [--delay-ms D]
         [--jitter-ms J] [--reorder] [--duplicate P] [--direction both|forward|back]
-        [--seed N] [--queue N] [--stats FILE]
+        [--seed N] [--queue N] [--stats FILE] [--realtime]
 
 A relay with one socket bound to ``--listen``: a datagram from anyone but the target goes
 **forward** to ``--to`` (its sender becomes "the client"); a datagram from the target goes
@@ -20,7 +20,9 @@ one: release = max(previous release, now + delay) — as a serial link or one ro
 behaves; with ``reorder`` every datagram is delayed independently (netem's default), so a
 later one may arrive first. At most ``--queue`` datagrams wait; beyond that they are
 dropped and counted (``overflow``). SIGINT/SIGTERM end it (exit 0) with the counters printed
-and, with ``--stats``, written as JSON.
+and, with ``--stats``, written as JSON. ``--realtime`` asks for SCHED_FIFO one step above the
+real-time plant and FC (:mod:`ams_common.realtime`): a network does not wait for the hosts'
+CPUs, and a relay starved by the processes it serves would add delay nobody asked for.
 
 The decisions and counters (:class:`Shaper`) are pure logic on a clock the caller passes;
 :class:`Relay` is the socket loop around two of them, usable in a thread
@@ -47,6 +49,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import NoReturn
+
+from ams_common.realtime import DEFAULT_PRIORITY, request_fifo_priority
 
 __all__ = [
     "DirectionStats",
@@ -425,6 +429,11 @@ def _parser() -> _Parser:
         help=f"datagrams waiting per direction (default {DEFAULT_QUEUE})",
     )
     p.add_argument("--stats", type=Path, metavar="FILE", help="counters as JSON at exit")
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="SCHED_FIFO above the real-time plant and FC, so that they cannot starve the link",
+    )
     return p
 
 
@@ -449,6 +458,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    if args.realtime:
+        print(f"ams-netem: {request_fifo_priority(DEFAULT_PRIORITY + 1)}", flush=True)
     host, port = relay.address
     print(
         f"ams-netem: relaying udp {host}:{port} -> {args.to[0]}:{args.to[1]} "

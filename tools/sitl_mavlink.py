@@ -200,7 +200,7 @@ def run_mavlink(
             children.start(f"netem_{name}", "tools.netem", [
                 "--listen", f"{_HOST}:{port}", "--to", f"{_HOST}:{send_to[name]}",
                 *fault_args(fault), "--seed", str(netem.seed),
-                "--stats", str(out / f"netem_{name}.json"),
+                "--stats", str(out / f"netem_{name}.json"), *(["--realtime"] if realtime else []),
             ])  # fmt: skip
             children.wait_for_line(f"netem_{name}", "ams-netem: relaying", _START_TIMEOUT_S)
             send_to[name] = port
