@@ -69,6 +69,7 @@ class Sitl:
     fc: subprocess.Popen
     plant: subprocess.Popen
     fc_ports: list[int]  # the FC's own port of each ground link (where it listens)
+    plant_port: int  # the FC's plant port (where a plant sends)
 
     def read_stats(self) -> dict:
         return json.loads(self.stats.read_text())
@@ -140,7 +141,7 @@ def sitl(
                     stderr=subprocess.STDOUT,
                 )
             )
-        yield Sitl(ground_ports, stats, truth, procs[0], procs[1], local_ports)
+        yield Sitl(ground_ports, stats, truth, procs[0], procs[1], local_ports, plant_port)
     finally:
         for proc in reversed(procs):  # the plant first: it would wait for a dead FC
             stop_process(proc)

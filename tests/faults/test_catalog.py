@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
-from tests.faults import catalog, test_failsafes, test_hostile_input, test_signing
+from tests.faults import (
+    catalog,
+    test_failsafes,
+    test_hostile_input,
+    test_network,
+    test_signing,
+)
 
 
 def test_fault_tests_carry_complete_records() -> None:
     """Each fault module has records, each with an injected fault, an outcome and a check."""
-    for module in (test_failsafes, test_hostile_input, test_signing):
+    for module in (test_failsafes, test_hostile_input, test_network, test_signing):
         records = catalog.faults_in(module)
         assert len(records) >= 3, module.__name__
         for name, record in records.items():

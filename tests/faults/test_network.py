@@ -1,0 +1,150 @@
+"""Network faults (issue 5, part 4) with the real processes over UDP on 127.0.0.1: a
+:mod:`tools.netem` relay on the plant link or on the offboard ground link, scenario I
+scored against the same run without the relay (docs/network_faults.md has the figures).
+
+Real-time runs are compared with a loss-free real-time run of this module (the fixture),
+cell by cell (X, Z, φ, θ): within 2× is the bar. What the plant link tolerates is bounded
+by the controller, not by the link code: the inner loop has a delay margin between 2 and
+4 ms (in process, a 4 ms actuator delay alone makes the arm diverge), so jitter on the link
+the attitude and arm loops close over cannot be flown — measured: 1 ms already fails.
+The issue's 50 ms case is a strict xfail with the figures; the plant-link test that must
+pass has the 10 % loss without jitter.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavlink_bridge.transport import free_udp_ports
+from tests.faults.catalog import fault
+from tests.faults.pilot import Pilot
+from tests.helpers import HOST, sitl
+from tools.netem import LinkFault, Relay
+from tools.run_spec import RunSpec
+from tools.sitl_mavlink import NetemSpec, run_mavlink
+
+DURATION = 8.0  # s of scenario I: the climb (0–5 s), then 3 s of the circle, scored
+CELLS = ("X", "Z", "phi", "theta")
+LOSSY = LinkFault(loss=0.1, jitter_ms=50.0, reorder=True)  # netem's default: jitter reorders
+
+
+def _fly(tmp_path: Path, netem: NetemSpec | None = None, **options: object) -> dict:
+    metrics, _ = run_mavlink(RunSpec("I", duration=DURATION), tmp_path, netem=netem, **options)  # type: ignore[arg-type]
+    return metrics
+
+
+@pytest.fixture(scope="module")
+def loss_free(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
+    return _fly(tmp_path_factory.mktemp("loss_free"), realtime=True)["rms"]
+
+
+def _assert_within_twice(rms: dict[str, float], reference: dict[str, float]) -> None:
+    ratios = {c: round(rms[c] / reference[c], 2) for c in CELLS}
+    assert all(r <= 2.0 for r in ratios.values()), f"RMS / loss-free RMS: {ratios}"
+
+
+def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> None:
+    c = counters[direction]
+    n = c["received"]
+    assert n > 300 and abs(c["dropped"] - p * n) < 5 * np.sqrt(n * p * (1 - p)), c
+
+
+@fault(
+    "plant link, real time: 10 % loss both ways (no jitter: the loop has no delay margin)",
+    "recovered",
+    "scenario I flies, X/Z/φ/θ RMS within 2× of the loss-free real-time run",
+    "10 % of sensor samples and of actuator commands (the plant holds the last command)",
+)
+def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free: dict) -> None:
+    metrics = _fly(tmp_path, NetemSpec(plant=LinkFault(loss=0.1)), realtime=True)
+    _assert_within_twice(metrics["rms"], loss_free)
+    for direction in ("forward", "back"):
+        _assert_loss_injected(metrics["netem"]["plant"], direction)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=RuntimeError,
+    reason="not met: 50 ms of jitter on the plant link is loop delay of the attitude and arm "
+    "loops, whose delay margin is 2–4 ms; the arm diverges in the first second and the "
+    "estimator failsafe lands (docs/network_faults.md)",
+)
+@fault(
+    "plant link, real time: 10 % loss and 50 ms of jitter (reordering) both ways",
+    "recovered",
+    "scenario I flies within 2× of the loss-free RMS (the issue's bar; not met)",
+    "10 % of the samples; most of the rest arrive older than the FC's clock and are refused",
+)
+def test_real_time_plant_link_with_50_ms_jitter(tmp_path: Path, loss_free: dict) -> None:
+    metrics = _fly(tmp_path, NetemSpec(plant=LOSSY), realtime=True)
+    _assert_within_twice(metrics["rms"], loss_free)
+
+
+@fault(
+    "ground link, real time: 10 % loss and 50 ms of jitter (reordering) both ways",
+    "recovered",
+    "scenario I flies, X/Z/φ/θ RMS within 2× of the loss-free real-time run",
+    "10 % of setpoints and telemetry; reordered older ones are ignored (newest wins)",
+)
+def test_real_time_ground_link_loss_and_jitter_flies_within_twice(
+    tmp_path: Path, loss_free: dict
+) -> None:
+    metrics = _fly(tmp_path, NetemSpec(ground=LOSSY), realtime=True)
+    _assert_within_twice(metrics["rms"], loss_free)
+    for direction in ("forward", "back"):
+        _assert_loss_injected(metrics["netem"]["ground"], direction)
+
+
+@fault(
+    "plant link, lockstep: 10 % loss both ways (plant --timeout 0.005 s)",
+    "recovered",
+    "no deadlock: every step answered after resends, the flight completes and tracks",
+    "none in the loop (lost HIL_SENSORs are resent); 10 % of the aiding samples",
+)
+def test_lockstep_plant_link_loss_recovers_by_resending(tmp_path: Path) -> None:
+    spec = RunSpec("I", duration=6.0)  # one second of the circle scored: enough to see it fly
+    netem = NetemSpec(plant=LinkFault(loss=0.1))
+    metrics, _ = run_mavlink(spec, tmp_path, netem=netem, plant_timeout_s=0.005, plant_resends=50)
+    truth = np.load(tmp_path / "truth.npy")
+    assert truth["answered"].all()  # lockstep: no step was taken without its answer
+    plant = json.loads((tmp_path / "plant_stats.json").read_text())["process"]
+    # A step needs a resend when its HIL_SENSOR or its answer is lost: 1 − 0.9² = 19 %
+    # (a few more when the loaded FC answers later than 5 ms; their late answers are stale).
+    assert 0.12 * len(truth) < plant["resends"] < 0.4 * len(truth), plant
+    assert metrics["rms"]["Z"] < 0.05 and metrics["rms"]["X"] < 0.05  # it flew the circle
+
+
+@fault(
+    "plant link, lockstep: cut completely (100 % loss) while the FC serves a pilot",
+    "failed_safe",
+    "the plant exits 1 after (3 + 1) × 0.05 s with the link-lost message; the FC keeps "
+    "serving the ground link",
+    "the simulation stops at the cut (the truth log is complete up to it)",
+)
+def test_lockstep_plant_link_cut_is_a_clear_failure(tmp_path: Path) -> None:
+    (relay_port,) = free_udp_ports(1)
+    plant = ["--fc", f"{HOST}:{relay_port}", "--timeout", "0.05", "--resends", "3"]
+    with sitl(tmp_path, plant_extra=plant) as sim:
+        relay = Relay((HOST, relay_port), (HOST, sim.plant_port), LinkFault(), LinkFault())
+        with relay.running(), Pilot(sim.ground_ports[0]) as pilot:
+            pilot.heartbeat()
+            sim.wait_stats(lambda s: s["sim_time_us"] > 1_000_000, timeout=30.0)
+            cut = LinkFault(loss=1.0)
+            relay.set_faults(cut, cut)
+            t_cut = time.monotonic()
+            assert sim.plant.wait(timeout=10.0) == 1
+            gave_up_s = time.monotonic() - t_cut
+            seen = len(pilot.heartbeats)
+            pilot.wait("a heartbeat after the cut", lambda: len(pilot.heartbeats) > seen, 5.0)
+            assert sim.fc.poll() is None  # the FC survives its plant
+    out = (tmp_path / "plant_out.txt").read_text()
+    assert "flight controller stopped answering at t = " in out
+    assert "no HIL_ACTUATOR_CONTROLS within 4 × 0.05 s (3 resends of HIL_SENSOR)" in out
+    assert 0.2 <= gave_up_s < 2.0, gave_up_s  # (resends + 1) × timeout, plus a step
+    truth = np.load(tmp_path / "truth.npy")
+    assert truth["t_us"][-1] > 1_000_000 and np.all(np.diff(truth["t_us"]) == 1000)
