@@ -17,10 +17,15 @@ import time
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
 
+from ams_common.vehicle import VehicleParams
 from mavlink_bridge import messages as mm
 from mavlink_bridge.transport import UdpEndpoint
 from tests.helpers import free_udp_ports
+from tools.ground import COMMAND_RETRY_S, OffboardClient
+from tools.scenario import load_scenario
 
 HOST = "127.0.0.1"
 STEP_US = 1000  # 1 ms lockstep step
@@ -180,3 +185,43 @@ def test_sigint_exits_cleanly() -> None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+
+
+def test_an_unanswered_command_is_sent_again() -> None:
+    """A COMMAND_LONG or its ACK lost on the way: the client sends it again after
+    COMMAND_RETRY_S with ``confirmation`` counting up (as MAVSDK does), and takes the ACK."""
+    (port,) = free_udp_ports(1)
+    client = OffboardClient(
+        f"udpin:{HOST}:{port}", load_scenario("I"), VehicleParams(), 50.0, 5.0, lambda _: None
+    )
+    vehicle = mavutil.mavlink_connection(
+        f"udpout:{HOST}:{port}", source_system=1, source_component=1
+    )
+    confirmations: list[int] = []
+    done = threading.Event()
+
+    def serve() -> None:  # answers only the second attempt: the first "was lost"
+        while not done.is_set():
+            vehicle.mav.heartbeat_send(
+                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0
+            )
+            msg = vehicle.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.1)
+            if msg is not None:
+                confirmations.append(msg.confirmation)
+                if msg.confirmation >= 1:
+                    vehicle.mav.command_ack_send(msg.command, mavlink2.MAV_RESULT_ACCEPTED)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        client.wait("a heartbeat", lambda: client.heartbeat, 5.0)
+        t0 = time.monotonic()
+        result = client.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert result == mavlink2.MAV_RESULT_ACCEPTED
+        assert confirmations[:2] == [0, 1]
+        assert time.monotonic() - t0 >= COMMAND_RETRY_S
+    finally:
+        done.set()
+        thread.join(timeout=5.0)
+        client.close()
+        vehicle.close()
