@@ -751,7 +751,7 @@ class FcProcess:
             self.fw.scheduler.run_due(t_us)  # the estimator publishes the aligned state
 
     def _run_on_wall_clock(self) -> None:
-        """--realtime with a silent plant: advance the firmware to the wall clock, so that
+        """--realtime with a silent plant: advance the firmware by the silence, so that
         the estimator sees its sensors go stale and the failsafes act; the outputs still go
         to the plant (a one-way failure may let them through)."""
         if not self._started or self._held_us is not None or math.isinf(self._wall_offset_us):

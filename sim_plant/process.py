@@ -94,7 +94,7 @@ DEFAULT_FC = ("127.0.0.1", 14560)  # PX4's UDP simulator port; the FC binds it
 SYSTEM_ID = 1
 COMPONENT_ID = 51  # the simulator's component id on the link (docs/mavlink.md example)
 _WAIT_SLICE_S = 0.05  # longest uninterrupted wait: bounds the reaction to SIGINT/SIGTERM
-_HELLO_INTERVAL_S = 0.1  # --wait-for-fc: how often the t = 0 HIL_SENSOR is repeated
+_HELLO_INTERVAL_S = 0.1  # --wait-for-fc: how often the t = 0 messages are repeated
 _US = 1_000_000
 
 # ---------------------------------------------------------------------------------------------
