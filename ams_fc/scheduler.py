@@ -10,6 +10,11 @@ time and then of priority (registration order), each seeing its own nominal star
 - **Real time**: :meth:`Scheduler.spin` sleeps on the wall clock until the next task is
   due; a task that starts late is measured (jitter), and one that falls a whole period or
   more behind counts an overrun and skips the periods it missed rather than bursting.
+- **Following a real-time plant** (``ams-fc --realtime``): the caller advances to the
+  plant's sensor time as in lockstep and passes the wall clock to measure lateness;
+  overruns are counted but nothing is skipped. The schedule is the plant's clock, and a
+  period the wall clock says was missed has not even happened there yet: skipping it
+  would only take inner-loop runs away from a plant that is still waiting for them.
 
 Per task: runs, CPU time (total and worst), start lateness (p99 available from the
 histogram) and overruns — what PX4's ``work_queue status`` and ``perf`` show.
@@ -98,11 +103,19 @@ class Scheduler:
     def next_due_us(self) -> int:
         return _due(min(self.tasks, key=_due))
 
-    def run_due(self, now_us: int, *, wall_clock: Callable[[], int] | None = None) -> int:
+    def run_due(
+        self,
+        now_us: int,
+        *,
+        wall_clock: Callable[[], int] | None = None,
+        skip_missed: bool = False,
+    ) -> int:
         """Run everything due by ``now_us``; returns how many task runs happened.
 
         In lockstep ``wall_clock`` is None and lateness is zero by construction; in real
-        time it returns the wall time (µs) against which lateness is measured.
+        time it returns the wall time (µs) against which lateness is measured. A start a
+        whole period or more late is an overrun; ``skip_missed`` (the schedule *is* that
+        wall clock: :meth:`spin`) also skips the periods it missed.
         """
         ran = 0
         while True:
@@ -114,6 +127,8 @@ class Scheduler:
             missed = int(late // task.period_us)
             if missed:
                 task.stats.overruns += 1
+            if not skip_missed:
+                missed = 0
             self.now_us = due
             # Advance first: a task that raises must not be re-run at the same due time
             # for ever (the clock would stall); it is counted and the schedule goes on.
@@ -141,4 +156,4 @@ class Scheduler:
             if wait > 0:
                 sleep(min(wait, until_us - now) * 1e-6)
                 continue
-            self.run_due(now, wall_clock=clock_us)
+            self.run_due(now, wall_clock=clock_us, skip_missed=True)
