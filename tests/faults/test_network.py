@@ -6,10 +6,9 @@ Real-time runs are compared with a loss-free real-time run of this module (the f
 cell by cell (X, Z, φ, θ): within 2× is the bar. What the plant link tolerates is bounded
 by the controller, not by the link code: the inner loop has a delay margin between 3 and
 4 ms (in process, a 4 ms actuator delay alone makes the arm diverge), so jitter on the link
-the attitude and arm loops close over cannot be flown — measured: 1 ms already fails.
-The issue's 50 ms case is a strict xfail with the figures; with 10 % loss and no jitter
-the median run is at 1.0×, but the vehicle, at the edge of its stability in this scenario,
-diverges in a few runs out of ten: a non-strict xfail, with the figures.
+the attitude and arm loops close over cannot be flown beyond ≈ 1 ms (2 ms fails).
+The issue's 50 ms case is a strict xfail with the figures; the plant-link test that must
+pass has the 10 % loss without jitter (1.0× of the loss-free RMS).
 """
 
 from __future__ import annotations
@@ -55,12 +54,6 @@ def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> Non
     assert n > 300 and abs(c["dropped"] - p * n) < 5 * np.sqrt(n * p * (1 - p)), c
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="flaky, not reliably met: median ratio 1.0, but the vehicle diverged in 4 of 10 "
-    "real-time runs with 10 % loss (1 of 8 loss-free), the controller being at its edge "
-    "(3–4 ms delay margin, yaw wandering to ±110° loss-free too; docs/network_faults.md)",
-)
 @fault(
     "plant link, real time: 10 % loss both ways (no jitter: the loop has no delay margin)",
     "recovered",
