@@ -221,10 +221,17 @@ class Firmware:
         elif not self.external_state:
             self._queue.append(message)
 
-    def advance_to(self, t_us: int, wall_clock: Callable[[], int] | None = None) -> None:
+    def advance_to(
+        self,
+        t_us: int,
+        wall_clock: Callable[[], int] | None = None,
+        skip_until_us: int | None = None,
+    ) -> None:
         """Run every task due by ``t_us``. ``wall_clock`` (µs on the same axis) measures each
-        task's start lateness when the clock is real time; None in lockstep."""
-        self.scheduler.run_due(t_us, wall_clock=wall_clock)
+        task's start lateness when the clock is real time; None in lockstep.
+        ``skip_until_us``: periods before it are skipped (a backlog to catch up on;
+        :meth:`Scheduler.run_due`)."""
+        self.scheduler.run_due(t_us, wall_clock=wall_clock, skip_until_us=skip_until_us)
 
     # -- tasks -----------------------------------------------------------------------------
     def _estimator_task(self, now_us: int) -> None:

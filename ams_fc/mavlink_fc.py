@@ -487,6 +487,11 @@ class PlantInput:
         return [dataclasses.replace(m, t_us=t_us) for m in queued]
 
 
+def _is_time_beacon(msg: mavlink.MAVLink_message) -> bool:
+    """A HIL_SENSOR of IMU id 0: its ``time_usec`` drives the clock (PX4's rule)."""
+    return msg.get_type() == "HIL_SENSOR" and int(msg.id) == 0
+
+
 # ---------------------------------------------------------------------------------------------
 # The process
 # ---------------------------------------------------------------------------------------------
@@ -554,6 +559,7 @@ class FcProcess:
         self._applied_generation = firmware.params.generation
         self._last_sensor_wall = -math.inf
         self._last_sensor_us = 0  # time_usec of the HIL_SENSOR that arrived last
+        self._newest_sensor_us = 0  # the newest HIL_SENSOR time of the batch being handled
         # --realtime: wall clock (µs) minus simulated time, the smallest seen — the sensor
         # message that travelled fastest. Lateness is measured against that mapping, so it
         # is what the link and this process add (jitter), not a constant offset.
@@ -620,7 +626,11 @@ class FcProcess:
                 for fd in ready:
                     link = fds[fd]
                     if link is None:
-                        for msg in self.plant.recv():
+                        batch = self.plant.recv()
+                        self._newest_sensor_us = max(
+                            (int(m.time_usec) for m in batch if _is_time_beacon(m)), default=0
+                        )
+                        for msg in batch:
                             self._on_plant(msg)
                     else:
                         for msg in link.endpoint.recv():
@@ -676,7 +686,7 @@ class FcProcess:
         if msg.get_type() != "HIL_SENSOR":
             self.input.take(msg)
             return
-        if int(msg.id) != 0:  # a secondary IMU: its time does not drive the clock (PX4)
+        if not _is_time_beacon(msg):  # a secondary IMU: its time does not drive the clock (PX4)
             self.input.ignored["HIL_SENSOR(id!=0)"] += 1
             return
         self._last_sensor_wall = time.monotonic()
@@ -713,13 +723,16 @@ class FcProcess:
         self._push(measurements + self.input.drain(t_us))
         self.protocol.home = self.input.home
         self.protocol.sensors_seen |= self.input.sensors_seen
-        wall_clock = None
+        wall_clock = skip_until = None
         if self.options.realtime:
             offset = time.monotonic_ns() // 1000 - t_us
             self._wall_offset_us = min(self._wall_offset_us, offset)
             wall_clock = self._wall_clock
+            # Behind = newer sensor data already here (a backlog): skip what it supersedes.
+            # Not the wall clock: data late on the link is not a period the plant has passed.
+            skip_until = self._newest_sensor_us
         try:
-            fw.advance_to(t_us, wall_clock=wall_clock)
+            fw.advance_to(t_us, wall_clock=wall_clock, skip_until_us=skip_until)
         except Exception as err:  # a flight process must not die of a task's bug
             self.firmware_exceptions += 1
             if self.firmware_exceptions == 1:

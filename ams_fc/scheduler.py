@@ -11,10 +11,13 @@ time and then of priority (registration order), each seeing its own nominal star
   due; a task that starts late is measured (jitter), and one that falls a whole period or
   more behind counts an overrun and skips the periods it missed rather than bursting.
 - **Following a real-time plant** (``ams-fc --realtime``): the caller advances to the
-  plant's sensor time as in lockstep and passes the wall clock to measure lateness;
-  overruns are counted but nothing is skipped. The schedule is the plant's clock, and a
-  period the wall clock says was missed has not even happened there yet: skipping it
-  would only take inner-loop runs away from a plant that is still waiting for them.
+  plant's sensor time as in lockstep and passes the wall clock to measure lateness
+  (overruns are counted). What is skipped is decided on the plant's clock instead
+  (``skip_until_us``: the newest sensor time already received): a period whose data is
+  already superseded by a backlog is skipped, so a process that fell behind catches up;
+  a period the wall clock calls missed because the sensor data is late on the link has
+  not happened on the plant's clock yet, and skipping it would only take inner-loop runs
+  away from a plant that is still waiting for them.
 
 Per task: runs, CPU time (total and worst), start lateness (p99 available from the
 histogram) and overruns — what PX4's ``work_queue status`` and ``perf`` show.
@@ -108,14 +111,15 @@ class Scheduler:
         now_us: int,
         *,
         wall_clock: Callable[[], int] | None = None,
-        skip_missed: bool = False,
+        skip_until_us: int | None = None,
     ) -> int:
         """Run everything due by ``now_us``; returns how many task runs happened.
 
         In lockstep ``wall_clock`` is None and lateness is zero by construction; in real
-        time it returns the wall time (µs) against which lateness is measured. A start a
-        whole period or more late is an overrun; ``skip_missed`` (the schedule *is* that
-        wall clock: :meth:`spin`) also skips the periods it missed.
+        time it returns the wall time (µs) against which lateness is measured; a start a
+        whole period or more late is an overrun. ``skip_until_us``: a task due a whole
+        period or more before it runs once and skips the periods up to it (:meth:`spin`
+        passes its wall clock; ``ams-fc --realtime`` the newest sensor time received).
         """
         ran = 0
         while True:
@@ -124,11 +128,9 @@ class Scheduler:
             if due > now_us:
                 break
             late = 0.0 if wall_clock is None else max(0.0, float(wall_clock() - due))
-            missed = int(late // task.period_us)
-            if missed:
+            if late >= task.period_us:
                 task.stats.overruns += 1
-            if not skip_missed:
-                missed = 0
+            missed = 0 if skip_until_us is None else max(0, skip_until_us - due) // task.period_us
             self.now_us = due
             # Advance first: a task that raises must not be re-run at the same due time
             # for ever (the clock would stall); it is counted and the schedule goes on.
@@ -156,4 +158,4 @@ class Scheduler:
             if wait > 0:
                 sleep(min(wait, until_us - now) * 1e-6)
                 continue
-            self.run_due(now, wall_clock=clock_us, skip_missed=True)
+            self.run_due(now, wall_clock=clock_us, skip_until_us=clock_us())

@@ -28,12 +28,12 @@ def test_tasks_run_at_their_rates_in_lockstep_and_in_priority_order():
 
 
 def test_real_time_lateness_and_overruns_are_counted():
-    """On its own wall clock (spin: ``skip_missed``) a task three periods late skips them."""
+    """On its own wall clock (as spin does) a task three periods late skips them."""
     s = Scheduler()
     task = s.add("inner", 500.0, lambda t: None)
     # wall-clock readings at each run: the third run starts three periods late
     for now, wall in ((0, 0), (2000, 2500), (8000, 9000), (10000, 10100)):
-        s.run_due(now, wall_clock=lambda wall=wall: wall, skip_missed=True)
+        s.run_due(now, wall_clock=lambda wall=wall: wall, skip_until_us=wall)
     assert task.stats.overruns == 1
     assert task.stats.late_max_us > 2000
     assert task.next_due_us > 10000  # missed periods are skipped, not burst
@@ -42,7 +42,8 @@ def test_real_time_lateness_and_overruns_are_counted():
 
 def test_following_a_plant_clock_runs_every_period_however_late():
     """ams-fc --realtime: the schedule is the plant's clock; the wall clock only measures.
-    A period late on the wall clock still runs at its simulated time (it is counted)."""
+    A period late on the wall clock still runs at its simulated time (it is counted); only a
+    backlog of newer sensor data (``skip_until_us``) skips what it supersedes."""
     s = Scheduler()
     runs: list[int] = []
     task = s.add("inner", 500.0, runs.append)
@@ -50,6 +51,8 @@ def test_following_a_plant_clock_runs_every_period_however_late():
         s.run_due(now, wall_clock=lambda wall=wall: wall)
     assert runs == [0, 2000, 4000, 6000, 8000, 10000]
     assert task.stats.overruns == 4  # 4000 … 10000 each started a period or more late
+    s.run_due(16000, wall_clock=lambda: 16000, skip_until_us=20000)  # a backlog up to 20 ms
+    assert runs[-1] == 12000 and task.next_due_us == 22000
 
 
 def test_spin_runs_on_a_clock():
