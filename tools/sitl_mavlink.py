@@ -151,7 +151,7 @@ class _Children:
 
 def _rows(path: Path) -> int:
     """Rows in a growing .npy log (its header is rewritten after every flush)."""
-    with contextlib.suppress(OSError, ValueError):
+    with contextlib.suppress(OSError, ValueError, EOFError):  # EOFError: created, not written
         return len(np.load(path, mmap_mode="r"))
     return 0
 
