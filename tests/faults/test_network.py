@@ -33,14 +33,15 @@ CELLS = ("X", "Z", "phi", "theta")
 LOSSY = LinkFault(loss=0.1, jitter_ms=50.0, reorder=True)  # netem's default: jitter reorders
 
 
-def _fly(tmp_path: Path, netem: NetemSpec | None = None, **options: object) -> dict:
-    metrics, _ = run_mavlink(RunSpec("I", duration=DURATION), tmp_path, netem=netem, **options)  # type: ignore[arg-type]
+def _fly(tmp_path: Path, netem: NetemSpec | None = None) -> dict:
+    """Scenario I for DURATION in real time; metrics.json's content."""
+    metrics, _ = run_mavlink(RunSpec("I", duration=DURATION), tmp_path, realtime=True, netem=netem)
     return metrics
 
 
 @pytest.fixture(scope="module")
 def loss_free(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
-    return _fly(tmp_path_factory.mktemp("loss_free"), realtime=True)["rms"]
+    return _fly(tmp_path_factory.mktemp("loss_free"))["rms"]
 
 
 def _assert_within_twice(rms: dict[str, float], reference: dict[str, float]) -> None:
@@ -61,7 +62,7 @@ def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> Non
     "10 % of sensor samples and of actuator commands (the plant holds the last command)",
 )
 def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free: dict) -> None:
-    metrics = _fly(tmp_path, NetemSpec(plant=LinkFault(loss=0.1)), realtime=True)
+    metrics = _fly(tmp_path, NetemSpec(plant=LinkFault(loss=0.1)))
     _assert_within_twice(metrics["rms"], loss_free)
     for direction in ("forward", "back"):
         _assert_loss_injected(metrics["netem"]["plant"], direction)
@@ -81,7 +82,7 @@ def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free:
     "10 % of the samples; most of the rest arrive older than the FC's clock and are refused",
 )
 def test_real_time_plant_link_with_50_ms_jitter(tmp_path: Path, loss_free: dict) -> None:
-    metrics = _fly(tmp_path, NetemSpec(plant=LOSSY), realtime=True)
+    metrics = _fly(tmp_path, NetemSpec(plant=LOSSY))
     _assert_within_twice(metrics["rms"], loss_free)
 
 
@@ -94,7 +95,7 @@ def test_real_time_plant_link_with_50_ms_jitter(tmp_path: Path, loss_free: dict)
 def test_real_time_ground_link_loss_and_jitter_flies_within_twice(
     tmp_path: Path, loss_free: dict
 ) -> None:
-    metrics = _fly(tmp_path, NetemSpec(ground=LOSSY), realtime=True)
+    metrics = _fly(tmp_path, NetemSpec(ground=LOSSY))
     _assert_within_twice(metrics["rms"], loss_free)
     for direction in ("forward", "back"):
         _assert_loss_injected(metrics["netem"]["ground"], direction)
