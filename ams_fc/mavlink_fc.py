@@ -487,6 +487,11 @@ class PlantInput:
         return [dataclasses.replace(m, t_us=t_us) for m in queued]
 
 
+def _is_time_beacon(msg: mavlink.MAVLink_message) -> bool:
+    """A HIL_SENSOR of IMU id 0: its ``time_usec`` drives the clock (PX4's rule)."""
+    return msg.get_type() == "HIL_SENSOR" and int(msg.id) == 0
+
+
 # ---------------------------------------------------------------------------------------------
 # The process
 # ---------------------------------------------------------------------------------------------
@@ -553,6 +558,8 @@ class FcProcess:
         self._seeded = False
         self._applied_generation = firmware.params.generation
         self._last_sensor_wall = -math.inf
+        self._last_sensor_us = 0  # time_usec of the HIL_SENSOR that arrived last
+        self._newest_sensor_us = 0  # the newest HIL_SENSOR time of the batch being handled
         # --realtime: wall clock (µs) minus simulated time, the smallest seen — the sensor
         # message that travelled fastest. Lateness is measured against that mapping, so it
         # is what the link and this process add (jitter), not a constant offset.
@@ -619,7 +626,11 @@ class FcProcess:
                 for fd in ready:
                     link = fds[fd]
                     if link is None:
-                        for msg in self.plant.recv():
+                        batch = self.plant.recv()
+                        self._newest_sensor_us = max(
+                            (int(m.time_usec) for m in batch if _is_time_beacon(m)), default=0
+                        )
+                        for msg in batch:
                             self._on_plant(msg)
                     else:
                         for msg in link.endpoint.recv():
@@ -675,10 +686,11 @@ class FcProcess:
         if msg.get_type() != "HIL_SENSOR":
             self.input.take(msg)
             return
-        if int(msg.id) != 0:  # a secondary IMU: its time does not drive the clock (PX4)
+        if not _is_time_beacon(msg):  # a secondary IMU: its time does not drive the clock (PX4)
             self.input.ignored["HIL_SENSOR(id!=0)"] += 1
             return
         self._last_sensor_wall = time.monotonic()
+        self._last_sensor_us = int(msg.time_usec)
         self._step(msg)
 
     def _step(self, msg: mavlink.MAVLink_message) -> None:
@@ -703,22 +715,24 @@ class FcProcess:
                 self.input.rejections.add("HIL_SENSOR.time_usec", "not_increasing")
             if self._held_us is None:
                 self._reply(t_us)
+            elif not self._seeded:
+                self._retry_alignment(t_us, measurements)
             return
         elif fw.params.generation != self._applied_generation and not fw.commander.armed:
             self._restart(t_us, "Parameters applied (firmware rebuilt while disarmed)")
-        for m in measurements + self.input.drain(t_us):
-            if isinstance(m, PoseMeasurement | GpsMeasurement):
-                self._seed(m)
-            fw.push(m)
+        self._push(measurements + self.input.drain(t_us))
         self.protocol.home = self.input.home
         self.protocol.sensors_seen |= self.input.sensors_seen
-        wall_clock = None
+        wall_clock = skip_until = None
         if self.options.realtime:
             offset = time.monotonic_ns() // 1000 - t_us
             self._wall_offset_us = min(self._wall_offset_us, offset)
             wall_clock = self._wall_clock
+            # Behind = newer sensor data already here (a backlog): skip what it supersedes.
+            # Not the wall clock: data late on the link is not a period the plant has passed.
+            skip_until = self._newest_sensor_us
         try:
-            fw.advance_to(t_us, wall_clock=wall_clock)
+            fw.advance_to(t_us, wall_clock=wall_clock, skip_until_us=skip_until)
         except Exception as err:  # a flight process must not die of a task's bug
             self.firmware_exceptions += 1
             if self.firmware_exceptions == 1:
@@ -733,14 +747,36 @@ class FcProcess:
             self._reply(t_us)
         self.protocol.flush_events()
 
+    def _push(self, measurements: list[Measurement]) -> None:
+        for m in measurements:
+            if isinstance(m, PoseMeasurement | GpsMeasurement):
+                self._seed(m)
+            self.fw.push(m)
+
+    def _retry_alignment(self, t_us: int, imu: list[Measurement]) -> None:
+        """--in-flight, held at ``t_us`` without the pose or the encoders to align on (lost
+        on the way): the plant repeats its t = 0 messages, so take what came with this
+        repeat (``imu``: its HIL_SENSOR's samples) and run the held instant again."""
+        self._push(self.input.drain(t_us))
+        if self._seeded:  # the estimator starts over from the alignment: give it the IMU
+            self._push(imu)
+            self.fw.scheduler.reset(t_us)
+            self.fw.scheduler.run_due(t_us)  # the estimator publishes the aligned state
+
     def _run_on_wall_clock(self) -> None:
-        """--realtime with a silent plant: advance the firmware to the wall clock, so that
+        """--realtime with a silent plant: advance the firmware by the silence, so that
         the estimator sees its sensors go stale and the failsafes act; the outputs still go
         to the plant (a one-way failure may let them through)."""
         if not self._started or self._held_us is not None or math.isinf(self._wall_offset_us):
             return
-        now_us = self._wall_clock()
-        if now_us - self.fw.scheduler.now_us < _REALTIME_SILENCE_US:
+        # Silent = no HIL_SENSOR has *arrived* for a while, and the clock moves on from the
+        # last one by the silence. Not the wall clock mapped by the fastest message ever
+        # (what lateness is measured on): on a link with jitter, or from a plant running
+        # behind, the stream flows later than that, and a clock run ahead to it would refuse
+        # every sample still in flight.
+        silence_us = round((time.monotonic() - self._last_sensor_wall) * 1e6)
+        now_us = self._last_sensor_us + silence_us
+        if min(silence_us, now_us - self.fw.scheduler.now_us) < _REALTIME_SILENCE_US:
             return
         try:
             self.fw.advance_to(now_us, wall_clock=self._wall_clock)

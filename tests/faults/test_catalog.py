@@ -8,13 +8,17 @@ from tests.faults import (
     test_data,
     test_failsafes,
     test_hostile_input,
+    test_network,
     test_signing,
 )
+
+MODULES = (test_adaptation, test_data, test_failsafes, test_hostile_input, test_network,
+           test_signing)  # fmt: skip
 
 
 def test_fault_tests_carry_complete_records() -> None:
     """Each fault module has records, each with an injected fault, an outcome and a check."""
-    for module in (test_adaptation, test_data, test_failsafes, test_hostile_input, test_signing):
+    for module in MODULES:
         records = catalog.faults_in(module)
         assert len(records) >= 2, module.__name__
         for name, record in records.items():
