@@ -370,7 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=10.0, help="wall s bound of each wait")
     p.add_argument("--land-timeout", type=float, default=60.0, help="wall s bound of landing")
     p.add_argument(
-        "--duration", type=float, default=None, help="scenario s to fly (default: all of it)"
+        "--duration",
+        type=float,
+        default=None,
+        help="scenario s to fly (default: all of it; past its end the last reference is held)",
     )
     p.add_argument("--no-land", action="store_true", help="stop streaming at the end, no land")
     p.add_argument(
@@ -401,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
     except (OSError, ValueError, KeyError) as exc:
         parser.error(f"--scenario {args.scenario}: {exc}")
-    duration = scenario.duration if args.duration is None else min(args.duration, scenario.duration)
+    # Beyond the scenario's end its last reference is held (as the in-process runner does).
+    duration = scenario.duration if args.duration is None else args.duration
     try:
         key = None if args.signing_key is None else load_key(args.signing_key)
     except ValueError as exc:

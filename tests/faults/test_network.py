@@ -70,10 +70,10 @@ def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free:
 
 @pytest.mark.xfail(
     strict=True,
-    raises=RuntimeError,
+    raises=(RuntimeError, AssertionError),  # the run fails, or flies far beyond 2×
     reason="not met: 50 ms of jitter on the plant link is loop delay of the attitude and arm "
     "loops, whose delay margin is 3–4 ms; the arm diverges in the first second and the "
-    "estimator failsafe lands (docs/network_faults.md)",
+    "estimator failsafe lands, the vehicle is lost (docs/network_faults.md)",
 )
 @fault(
     "plant link, real time: 10 % loss and 50 ms of jitter (reordering) both ways",
