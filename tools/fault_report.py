@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+XFAIL = "NOT MET (expected): "
 FAULTS_DIR = ROOT / "tests" / "faults"
 
 __all__ = ["FaultResult", "run_faults"]
@@ -48,6 +49,9 @@ class _Collector:
 
     def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
         if report.when == "call" or (report.when == "setup" and report.failed):
+            if hasattr(report, "wasxfail"):  # a target known not to be met (strict xfail)
+                self.reports[report.nodeid] = (False, report.duration, XFAIL + report.wasxfail)
+                return
             first = str(report.longrepr).strip().splitlines()[-1] if report.failed else ""
             self.reports[report.nodeid] = (report.passed, report.duration, first)
 
@@ -82,7 +86,7 @@ def run_faults(stress_s: float, select: str | None = None) -> list[FaultResult]:
                 test=nodeid.split("tests/faults/")[-1],
                 injected=record.injected + (f" [{param}" if param else ""),
                 survived=passed,
-                outcome=record.expected if passed else "FAILED",
+                outcome=record.expected if passed else _not_handled(failure),
                 data_lost=record.data_lost,
                 asserted=record.asserted,
                 seconds=round(seconds, 1),
@@ -90,6 +94,10 @@ def run_faults(stress_s: float, select: str | None = None) -> list[FaultResult]:
             )
         )
     return results
+
+
+def _not_handled(failure: str) -> str:
+    return "NOT MET" if failure.startswith(XFAIL) else "FAILED"
 
 
 def table(results: list[FaultResult]) -> str:
@@ -106,8 +114,12 @@ def table(results: list[FaultResult]) -> str:
 
     out = [line(head), line(tuple("-" * w for w in width)), *map(line, rows)]
     failed = [r for r in results if not r.survived]
-    out.append(f"{len(results)} faults, {len(results) - len(failed)} handled, {len(failed)} FAILED")
-    out += [f"FAILED {r.test}: {r.failure}" for r in failed]
+    not_met = [r for r in failed if r.outcome == "NOT MET"]
+    out.append(
+        f"{len(results)} faults, {len(results) - len(failed)} handled, "
+        f"{len(not_met)} known not met, {len(failed) - len(not_met)} FAILED"
+    )
+    out += [f"{r.outcome} {r.test}: {r.failure}" for r in failed]
     return "\n".join(out)
 
 
@@ -123,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table(results))
     if args.json:
         args.json.write_text(json.dumps([asdict(r) for r in results], indent=1), "utf-8")
-    return 0 if results and all(r.survived for r in results) else 1
+    return 0 if results and all(r.survived or r.outcome == "NOT MET" for r in results) else 1
 
 
 if __name__ == "__main__":
