@@ -48,6 +48,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -731,13 +732,7 @@ class FcProcess:
             # Behind = newer sensor data already here (a backlog): skip what it supersedes.
             # Not the wall clock: data late on the link is not a period the plant has passed.
             skip_until = self._newest_sensor_us
-        try:
-            fw.advance_to(t_us, wall_clock=wall_clock, skip_until_us=skip_until)
-        except Exception as err:  # a flight process must not die of a task's bug
-            self.firmware_exceptions += 1
-            if self.firmware_exceptions == 1:
-                traceback.print_exc()
-            self.protocol.statustext(f"Firmware task error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
+        self._advance(t_us, wall_clock=wall_clock, skip_until_us=skip_until)
         self.steps += 1
         self._log_setpoint()
         if self._in_flight_pending:
@@ -746,6 +741,18 @@ class FcProcess:
         else:
             self._reply(t_us)
         self.protocol.flush_events()
+
+    def _advance(self, t_us: int, **clock: Any) -> None:
+        """The firmware to ``t_us`` (``Firmware.advance_to``'s clock options); a task's
+        exception is counted and announced (the first with its traceback): a flight
+        process must not die of a task's bug."""
+        try:
+            self.fw.advance_to(t_us, **clock)
+        except Exception as err:
+            self.firmware_exceptions += 1
+            if self.firmware_exceptions == 1:
+                traceback.print_exc()
+            self.protocol.statustext(f"Firmware task error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
 
     def _push(self, measurements: list[Measurement]) -> None:
         for m in measurements:
@@ -778,11 +785,7 @@ class FcProcess:
         now_us = self._last_sensor_us + silence_us
         if min(silence_us, now_us - self.fw.scheduler.now_us) < _REALTIME_SILENCE_US:
             return
-        try:
-            self.fw.advance_to(now_us, wall_clock=self._wall_clock)
-        except Exception as err:  # as in _step: a task's bug must not end the process
-            self.firmware_exceptions += 1
-            self.protocol.statustext(f"Firmware task error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
+        self._advance(now_us, wall_clock=self._wall_clock)
         self.wall_clock_steps += 1
         self._reply(now_us)
         self.protocol.flush_events()
