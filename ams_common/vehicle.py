@@ -128,3 +128,32 @@ def allocation_matrix(rotors: RotorParams) -> np.ndarray:
     r = rotor_positions(rotors)
     spin = np.asarray(ROTOR_SPIN, dtype=float)
     return np.vstack([np.ones(4), r[:, 1], -r[:, 0], -rotors.km_over_kf * spin])
+
+
+def moment_authority(vehicle: VehicleParams) -> np.ndarray:
+    """The rotors' moment authority about each body axis at hover, (3,) N m, FLU.
+
+    Per axis a: the largest |M_a| the four rotors can produce about that axis alone — the
+    collective thrust held at the weight m g, the other two moments zero, every rotor's
+    thrust within [k_f ω_min², k_f ω_max²] — taken in the weaker of the two directions.
+    A small linear program over the rotor thrusts (the map is :func:`allocation_matrix`),
+    so it holds for any rotor layout and limits; for the symmetric quad-X it is the closed
+    form 4 ΔT · lever, ΔT = min(T_max − T_hover, T_hover − T_min), lever = arm/√2 (roll,
+    pitch) or k_m/k_f (yaw).
+    """
+    from scipy.optimize import linprog  # once per run: not worth scipy's import at start-up
+
+    rotors = vehicle.rotors
+    A = allocation_matrix(rotors)
+    bounds = [(rotors.k_f * rotors.omega_min**2, rotors.k_f * rotors.omega_max**2)] * 4
+    authority = np.empty(3)
+    for axis in range(3):
+        others = [1 + k for k in range(3) if k != axis]
+        a_eq = A[[0, *others]]
+        b_eq = [vehicle.total_mass * vehicle.g, 0.0, 0.0]
+        reach = []
+        for sign in (1.0, -1.0):  # maximise ±M_a
+            lp = linprog(-sign * A[1 + axis], A_eq=a_eq, b_eq=b_eq, bounds=bounds)
+            reach.append(max(-lp.fun, 0.0) if lp.status == 0 else 0.0)
+        authority[axis] = min(reach)
+    return authority

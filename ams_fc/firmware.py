@@ -12,8 +12,8 @@ Tasks, in priority order at equal due times (architecture.md rates by default):
     outer      100 Hz   MRAC or baseline position loop → attitude_setpoint (a position-only
                         setpoint is first shaped into a limited trajectory, MPC_* limits)
     inner      500 Hz   nonlinear adaptive or baseline attitude + arm loop → wrench_setpoint
-    mixer      500 Hz   U₁…U₄ → rotor speeds with desaturation → actuator_outputs
-                        (only with ``system.output = "rotors"``)
+    mixer      500 Hz   U₁…U₄ → rotor speeds with desaturation, then the motor-lag lead
+                        → actuator_outputs (only with ``system.output = "rotors"``)
 
 With ``external_state`` (the `paper` fidelity) the estimator task is not scheduled: the
 driver publishes ``vehicle_state`` itself (truth plus noise).
@@ -39,6 +39,7 @@ from ams_fc.control.baseline import (
 from ams_fc.control.command_filter import CommandFilterConfig
 from ams_fc.control.inner_adaptive import InnerLoopConfig
 from ams_fc.control.mixer import Mixer, MixerConfig
+from ams_fc.control.motor_lag import MotorLagCompensator, MotorLagConfig
 from ams_fc.control.mrac import MracConfig
 from ams_fc.control.setpoint_shaping import SetpointShaper, ShapingConfig
 from ams_fc.estimation.config import EstimatorConfig, InitialGuess
@@ -90,6 +91,7 @@ class FirmwareConfig:
     cmd_filter: CommandFilterConfig = field(default_factory=CommandFilterConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     mixer: MixerConfig = field(default_factory=MixerConfig)
+    motor_lag: MotorLagConfig = field(default_factory=MotorLagConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     commander: CommanderConfig = field(default_factory=CommanderConfig)
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
@@ -101,7 +103,7 @@ MIN_THRUST_TO_WEIGHT = 1.3
 
 PARAM_PREFIXES = {
     "system": "SYS", "mrac": "MRAC", "inner": "NAC", "cmd_filter": "CMDF", "baseline": "BL",
-    "mixer": "MIX", "estimator": "EKF", "commander": "COM", "shaping": "MPC",
+    "mixer": "MIX", "motor_lag": "MOT", "estimator": "EKF", "commander": "COM", "shaping": "MPC",
     "failsafe": "FS",
 }  # fmt: skip
 
@@ -145,6 +147,7 @@ class Firmware:
         self.commander = Commander(c.commander, c.failsafe, preflight=self.preflight_problems)
         self.estimator = Estimator(c.estimator)
         self.mixer = Mixer(v, c.mixer)
+        self.motor_lag = MotorLagCompensator(v.rotors, c.motor_lag, 1.0 / rates.inner_hz)
         self.shaper = SetpointShaper(c.shaping)
         if c.system.controller == "adaptive":
             self.position_controller = AdaptivePositionController(
@@ -295,9 +298,10 @@ class Firmware:
             speeds = np.zeros(4)
             torques = np.zeros(2)
             saturated = False
+            self.motor_lag.reset()
         else:
             mixed = self.mixer.mix(wrench.thrust, wrench.moments)
-            speeds, saturated = mixed.rotor_speeds, mixed.saturated
+            speeds, saturated = self.motor_lag.update(mixed.rotor_speeds), mixed.saturated
             lim = self.vehicle.joint_torque_limit
             # np.clip's value, without its wrapper's overhead (this runs at 500 Hz)
             torques = np.minimum(np.maximum(wrench.joint_torques, -lim), lim)

@@ -44,7 +44,7 @@ _ABBREV = {
     "position": "POS", "radius": "RAD", "random": "R", "rate": "R", "rates": "RATE",
     "output": "OUTPUT", "controller": "CTRL",
     "ratio": "R", "reinit": "RI", "reset": "RST", "rejections": "REJ", "s": "", "sigma": "SG",
-    "thrust": "THR",
+    "thrust": "THR", "joint": "JNT", "bandwidth": "BW",
     "tilt": "TILT", "timeout": "TO", "velocity": "VEL", "vertical": "V", "walk": "W",
 }  # fmt: skip
 

@@ -118,7 +118,16 @@ class Plant:
         self._t_us = 0
         self.stats = PlantStats()
         self._last_disturbance = (np.zeros(3), np.zeros(3))
+        self._external: tuple[np.ndarray, np.ndarray] | None = None
         return self._sensors.sample(self.truth())
+
+    def set_external_wrench(self, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0)) -> None:
+        """Apply a force on the COM (W, N) and a torque (B, N m) from the next step on, on
+        top of the disturbance, until changed (a push, a tether, a test's torque pulse)."""
+        f, m = np.array(force, dtype=float), np.array(torque, dtype=float)
+        if f.shape != (3,) or m.shape != (3,) or not (all_finite(f) and all_finite(m)):
+            raise ValueError(f"external wrench: expected two finite 3-vectors, got {f}, {m}")
+        self._external = (f, m) if f.any() or m.any() else None
 
     def set_vehicle(self, vehicle: VehicleParams) -> None:
         """Change the physical vehicle from the next step on (e.g. a payload is gripped).
@@ -159,6 +168,9 @@ class Plant:
         self._last_disturbance = (force, torque)
         u[6:9] = force
         u[9:12] = torque
+        if self._external is not None:
+            u[6:9] += self._external[0]
+            u[9:12] += self._external[1]
         u[12:15] = self._turbulence.mean_wind + self._turbulence.step() if self._drag_on else 0.0
 
         x = self._x

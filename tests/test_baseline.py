@@ -273,22 +273,33 @@ def test_gravity_compensation_equals_the_hand_computed_arm_gravity(zeta, theta):
     np.testing.assert_allclose(wrench.joint_torques, hand_joint_gravity(*zeta, theta), atol=1e-12)
 
 
-def test_joint_gains_are_critically_damped_at_5_hz_on_the_hanging_arm_inertia():
+def test_the_joint_loop_puts_both_arm_modes_at_5_hz_critically_damped():
+    """τ = M̂_ζζ (K_p e + K_d ė) + G: with the hand-computed inertia of the hanging arm the
+    closed loop is ë = −K_p e − K_d ė on each joint, s² + 2ω s + ω² at ω = 2π · 5 Hz."""
     # Joint 1 swings both links (link 2's COM at L₁ + L₂/2 when straight), joint 2 only
-    # link 2; each a rod I_i about its COM plus m d² (parallel axes).
+    # link 2; each a rod I_i about its COM plus m d² (parallel axes); the coupling is link
+    # 2's inertia about joint 2 plus m₂ L₁ (L₂/2) from the elbow's offset.
     j1 = V.I1 + V.m1 * (V.L1 / 2) ** 2 + V.I2 + V.m2 * (V.L1 + V.L2 / 2) ** 2
     j2 = V.I2 + V.m2 * (V.L2 / 2) ** 2
+    j12 = j2 + V.m2 * V.L1 * V.L2 / 2
+    M = np.array([[j1, j12], [j12, j2]])
     w = 2 * math.pi * 5.0
     controller = BaselineAttitudeController(V)
-    np.testing.assert_allclose(controller.joint_kp, [j1 * w**2, j2 * w**2], rtol=1e-12)
-    np.testing.assert_allclose(controller.joint_kd, [2 * j1 * w, 2 * j2 * w], rtol=1e-12)
+    assert controller.joint_kp == pytest.approx(w**2, rel=1e-12)
+    assert controller.joint_kd == pytest.approx(2 * w, rel=1e-12)
+    error = np.array([0.01, -0.02])  # rad, at rest
+    wrench = controller.update(state(), level_attitude_setpoint(), setpoint(zeta=error), DT_INNER)
+    expected = M @ (w**2 * error) + hand_joint_gravity(0.0, 0.0, 0.0)
+    np.testing.assert_allclose(wrench.joint_torques, expected, rtol=1e-9, atol=1e-12)
 
 
 def test_joint_torques_are_clipped_to_the_actuator_limit():
+    # Far from the setpoint both joints ask for more than the limit: 3 rad of joint 1 pulls
+    # joint 2 forward too (the arm's inertia couples them), more than −1 rad holds it back.
     wrench = BaselineAttitudeController(V).update(
-        state(), level_attitude_setpoint(), setpoint(zeta=(3.0, -3.0)), DT_INNER
+        state(), level_attitude_setpoint(), setpoint(zeta=(3.0, -1.0)), DT_INNER
     )
-    np.testing.assert_allclose(wrench.joint_torques, [V.joint_torque_limit, -V.joint_torque_limit])
+    np.testing.assert_allclose(wrench.joint_torques, [V.joint_torque_limit, V.joint_torque_limit])
 
 
 # --- bad input -------------------------------------------------------------------------------

@@ -30,9 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_plant.config import PlantConfig
 from tools.campaign import CampaignConfig, run_campaign
 from tools.metrics import ErrorLog
-from tools.run_spec import RunSpec, plant_config
+from tools.run_spec import RunSpec
 from tools.scenario import load_scenario
 from tools.sitl import run_inproc
 
@@ -114,7 +115,7 @@ class _RssProbe(ErrorLog):
 
 def measure_memory(scenario: str, duration: float, every_s: float, wind: float) -> dict:
     result: dict = {"sim_time_s": duration, "wind_scale": wind, "every_s": every_s}
-    vehicle = plant_config(load_scenario(scenario), 0).vehicle
+    vehicle = PlantConfig().vehicle
     spec = RunSpec(scenario, mass_error=_MASS_ERROR, duration=duration, wind_scale=wind)
     # Thinned first: memory freed by a run stays in the allocator, and would hide it.
     for name, keep in (("thinned_log", 1000), ("full_log", 1)):

@@ -338,7 +338,8 @@ def _fly_scenario(c: OffboardClient, duration: float) -> None:
         fresh = c.heartbeat_ms is not None and c.heartbeat_ms > c.t_start_ms
         if fresh and (c.main_mode() != PX4_MAIN_OFFBOARD or not c.armed()):
             mode = mavutil.mode_string_v10(c.heartbeat)
-            left = f"the vehicle left OFFBOARD (mode {mode}, armed {c.armed()})"
+            at = c.scenario_time(c.time_ms)
+            left = f"the vehicle left OFFBOARD at t = {at:.2f} s (mode {mode}, armed {c.armed()})"
             if c.failsafe:
                 raise VehicleFailsafeError(f"{left}: {c.failsafe}")
             raise GroundError(left)

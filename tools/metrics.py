@@ -12,10 +12,11 @@ from numba import njit
 
 from ams_common import rigid_body as rb
 from ams_common.vehicle import VehicleParams
+from tools.goals import Outcome
 from tools.scenario import CELLS, PaperTable
 from tools.trajectory import Reference
 
-__all__ = ["ErrorLog", "format_table", "summary"]
+__all__ = ["ErrorLog", "cell_text", "format_table", "summary"]
 
 _ANGLE_CELLS = ("phi", "theta", "psi", "zeta1", "zeta2")
 
@@ -120,12 +121,12 @@ class ErrorLog:
 
 
 def summary(metrics: dict, paper: PaperTable | None) -> dict[str, dict[str, bool]]:
-    """Per cell: at or below the paper's value?"""
+    """Per cell: at or below the paper's value? (a cell without a value meets nothing)"""
     if paper is None:
         return {}
     return {
         kind: {
-            c: metrics[kind][c] <= getattr(paper, kind)[c]
+            c: metrics[kind][c] is not None and metrics[kind][c] <= getattr(paper, kind)[c]
             for c in CELLS
             if c in getattr(paper, kind)
         }
@@ -133,20 +134,31 @@ def summary(metrics: dict, paper: PaperTable | None) -> dict[str, dict[str, bool
     }
 
 
-def format_table(title: str, metrics: dict, paper: PaperTable | None) -> str:
-    """Cells as rows: ours and the paper's, RMS and max, with ✓ where ours is ≤ the paper's."""
+def cell_text(value: float | None, width: int = 9) -> str:
+    """A cell for a table: the value, or ``—`` where the run has none (not flown)."""
+    return f"{'—':>{width}s}" if value is None else f"{value:{width}.4f}"
+
+
+def format_table(title: str, metrics: dict) -> str:
+    """Cells as rows: ours, the goal (✓ where ours is at or below it) and the paper's, RMS
+    and max. The goal is the paper's cell, or max(paper, floor) at `firmware` fidelity
+    (:mod:`tools.goals`); a run that was not flown has no cells and says how it ended."""
+    paper = metrics.get("paper_table") or {"rms": {}, "max": {}}
+    goal = metrics["goal"]
     lines = [
         title,
-        f"{'cell':7s} {'unit':4s} {'RMS':>9s} {'paper':>8s}    {'max':>9s} {'paper':>8s}",
+        f"{'cell':7s} {'unit':4s} {'RMS':>9s} {'goal':>8s}   {'paper':>8s}"
+        f"    {'max':>9s} {'goal':>8s}   {'paper':>8s}",
     ]
     for c in CELLS:
         unit = "deg" if c in _ANGLE_CELLS else "m"
         row = f"{c:7s} {unit:4s}"
         for kind in ("rms", "max"):
-            ours = metrics[kind][c]
-            ref = getattr(paper, kind).get(c) if paper is not None else None
-            mark = " " if ref is None else ("✓" if ours <= ref else "✗")
-            ref_text = f"{ref:8.3f}" if ref is not None else f"{'—':>8s}"
-            row += f" {ours:9.4f} {ref_text} {mark}  "
+            ours, ref, target = metrics[kind][c], paper[kind].get(c), goal[kind].get(c)
+            mark = " " if target is None else ("✓" if metrics["meets_goal"][kind][c] else "✗")
+            row += f" {cell_text(ours)} {cell_text(target, 8)} {mark} {cell_text(ref, 8)}   "
         lines.append(row.rstrip())
+    if metrics.get("outcome", "flown") != "flown":
+        outcome = Outcome.from_record(metrics).describe()
+        lines.append(f"  ! {outcome} — no cells: the run was not flown to the end")
     return "\n".join(lines)

@@ -8,11 +8,20 @@ import dataclasses
 from dataclasses import dataclass
 
 from ams_common.typed_config import with_overrides
+from ams_common.vehicle import VehicleParams, moment_authority
 from sim_plant.config import PlantConfig
+from sim_plant.wind import DisturbanceConfig
+from tools.goals import Outcome, goals, meets
 from tools.metrics import ErrorLog, summary
-from tools.scenario import Scenario
+from tools.scenario import CELLS, Scenario
 
-__all__ = ["RunSpec", "plant_config", "run_metrics"]
+__all__ = ["AUTHORITY_FRACTION", "RunSpec", "plant_config", "run_metrics", "scored_disturbance"]
+
+# At `firmware` fidelity each body axis's scored torque range is capped at this fraction of
+# the rotors' moment authority at hover (scenarios.md, "disturbances the rotors can answer"):
+# the paper's ranges are generalized forces that no quad-X of this size can oppose (±4 N m of
+# yaw against 0.47 N m of yaw authority), and a third leaves the controller the rest to fly.
+AUTHORITY_FRACTION = 1.0 / 3.0
 
 
 @dataclass(frozen=True)
@@ -33,12 +42,36 @@ class RunSpec:
         return f"{self.scenario}_{self.fidelity}_{self.controller}_{d}_s{self.seed}"
 
 
-def plant_config(scenario: Scenario, seed: int, wind_scale: float = 1.0) -> PlantConfig:
-    """The default plant with the scenario's disturbance (its ranges scaled by
-    ``wind_scale``, about zero: the ranges are not all symmetric) and the run's seed."""
+def scored_disturbance(
+    scenario: Scenario, fidelity: str, vehicle: VehicleParams
+) -> DisturbanceConfig:
+    """The scenario's disturbance as scored at ``fidelity``.
+
+    `paper`: the scenario's ranges as written. `firmware`: the torque range of each body axis
+    becomes min(the scenario's range, ± AUTHORITY_FRACTION · the rotors' moment authority
+    about that axis at hover), derived from ``vehicle`` (:func:`moment_authority`); the
+    forces stay as written, and so do the Dryden shapes and the seed.
+    """
+    d = scenario.disturbance
+    if fidelity != "firmware":
+        return d
+    cap = AUTHORITY_FRACTION * moment_authority(vehicle)
+    return dataclasses.replace(
+        d,
+        torque_min=tuple(max(lo, -c) for lo, c in zip(d.torque_min, cap, strict=True)),
+        torque_max=tuple(min(hi, c) for hi, c in zip(d.torque_max, cap, strict=True)),
+    )
+
+
+def plant_config(scenario: Scenario, spec: RunSpec) -> PlantConfig:
+    """The default plant with the scenario's disturbance as scored at the run's fidelity
+    (:func:`scored_disturbance`; its ranges then scaled by ``spec.wind_scale``, about zero:
+    the ranges are not all symmetric) and the run's seed."""
+    wind_scale = spec.wind_scale
     if not wind_scale >= 0.0:
         raise ValueError(f"wind_scale: must be non-negative, got {wind_scale!r}")
-    d = scenario.disturbance
+    base = PlantConfig()
+    d = scored_disturbance(scenario, spec.fidelity, base.vehicle)
     if wind_scale == 0.0:
         d = dataclasses.replace(d, enabled=False)
     elif wind_scale != 1.0:
@@ -46,15 +79,47 @@ def plant_config(scenario: Scenario, seed: int, wind_scale: float = 1.0) -> Plan
             name: tuple(wind_scale * v for v in getattr(d, name))
             for name in ("force_min", "force_max", "torque_min", "torque_max")
         })  # fmt: skip
-    config = dataclasses.replace(PlantConfig(), disturbance=d)
-    return with_overrides(config, {"sim.seed": seed})
+    config = dataclasses.replace(base, disturbance=d)
+    return with_overrides(config, {"sim.seed": spec.seed})
+
+
+def disturbance_record(config: PlantConfig, fidelity: str) -> dict:
+    """metrics.json ``disturbance``: the ranges flown and the authority they came from."""
+    d = config.disturbance
+    record = {
+        "enabled": d.enabled,
+        "force_min_N": list(d.force_min),
+        "force_max_N": list(d.force_max),
+        "torque_min_Nm": list(d.torque_min),
+        "torque_max_Nm": list(d.torque_max),
+    }
+    if fidelity == "firmware":
+        record["moment_authority_Nm"] = moment_authority(config.vehicle).tolist()
+        record["authority_fraction"] = AUTHORITY_FRACTION
+    return record
 
 
 def run_metrics(
-    spec: RunSpec, scenario: Scenario, log: ErrorLog, duration: float, wall: float, extra: dict
+    spec: RunSpec,
+    scenario: Scenario,
+    config: PlantConfig,
+    log: ErrorLog,
+    outcome: Outcome,
+    timing: tuple[float, float],
+    extra: dict,
 ) -> dict:
-    """metrics.json: the scenarios.md schema first, then this project's extras."""
-    cells = log.metrics()
+    """metrics.json: the scenarios.md schema first, then this project's extras.
+
+    ``timing`` is (simulated s, wall s). A run that was not flown to the end has no cells
+    (null: the errors of a vehicle landing on a failsafe or tumbling measure the failure, not
+    tracking); what it flew is kept under ``as_flown`` for diagnosis, never in a table.
+    """
+    duration, wall = timing
+    flown = log.metrics()
+    cells = flown
+    if outcome.kind != "flown":
+        cells = {kind: dict.fromkeys(CELLS) for kind in ("rms", "max")}
+    goal = goals(scenario.paper, spec.fidelity)
     return {
         "scenario": scenario.name,
         "fidelity": spec.fidelity,
@@ -65,7 +130,12 @@ def run_metrics(
         "wall_time_s": wall,
         "real_time_factor": duration / wall,
         "controller": spec.controller,
+        **outcome.record(),
+        "as_flown": None if outcome.kind == "flown" else flown,
         "paper_table": dataclasses.asdict(scenario.paper) if scenario.paper else None,
+        "goal": goal,
+        "meets_goal": meets(cells, goal),
         "at_or_below_paper": summary(cells, scenario.paper),
+        "disturbance": disturbance_record(config, spec.fidelity),
         **extra,
     }

@@ -44,7 +44,8 @@ from sim_plant.commands import RotorCommand, WrenchCommand
 from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
-from tools.metrics import ErrorLog, format_table
+from tools.goals import Outcome
+from tools.metrics import ErrorLog, cell_text, format_table
 from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
 from tools.run_spec import RunSpec, plant_config, run_metrics
@@ -88,7 +89,7 @@ def run_inproc(
     the memory benchmark passes one that also samples the process's RSS.
     """
     scenario = load_scenario(spec.scenario)
-    config = plant_config(scenario, spec.seed, spec.wind_scale)
+    config = plant_config(scenario, spec)
     truth = config.vehicle
     nominal = truth.with_mass_error(spec.mass_error)
     fw_config = firmware_config or FirmwareConfig()
@@ -120,6 +121,7 @@ def run_inproc(
     log = log if log is not None else ErrorLog(truth)
 
     failsafe: str | None = None  # the first failsafe of the flight, if any
+    failsafe_at: float | None = None  # s
     lost: str | None = None  # why the simulated vehicle was lost, if it was
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
@@ -138,7 +140,7 @@ def run_inproc(
             firmware.start_in_flight(0)
         firmware.advance_to(t_us)
         if failsafe is None and firmware.commander.failsafe is not None:
-            failsafe = f"{firmware.commander.failsafe} (t = {t_us * 1e-6:.2f} s)"
+            failsafe, failsafe_at = firmware.commander.failsafe, t_us * 1e-6
         if scenario.payload_mass and t_us == round(scenario.payload_time * 1e6):
             plant.set_vehicle(truth.with_payload(scenario.payload_mass))
         command = _command(firmware, paper)
@@ -162,10 +164,9 @@ def run_inproc(
         log.score_all()
         score_start = 0.0
 
-    metrics = run_metrics(spec, scenario, log, duration, wall, {
+    outcome = Outcome(failsafe, lost, failsafe_at_s=failsafe_at)
+    metrics = run_metrics(spec, scenario, config, log, outcome, (duration, wall), {
         "mode": "inproc",
-        "failsafe": failsafe,
-        "lost": lost,
         "scored_from_s": score_start,
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
         "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
@@ -290,23 +291,35 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def summary_table(results: list[dict]) -> str:
-    """All runs of one scenario side by side with the paper: RMS per cell."""
+    """All runs of one scenario side by side: RMS per cell against its goal (the paper's
+    cell, or max(paper, floor) at `firmware` fidelity), ``—`` for a run not flown; then how
+    many runs were flown, ended in a failsafe, or lost the vehicle."""
     lines = []
     for name in dict.fromkeys(r["scenario"] for r in results):
         runs = [r for r in results if r["scenario"] == name]
-        paper = runs[0]["paper_table"]
+        paper = runs[0]["paper_table"] or {"rms": {}}
         heads = [f"{r['fidelity'][:5]} δ{r['mass_error']:+.1f}" for r in runs]
-        lines.append(f"scenario {name} — RMS errors (m, deg); ✓ at or below the paper")
+        lines.append(f"scenario {name} — RMS errors (m, deg); ✓ at or below the run's goal")
         lines.append(f"{'cell':7s} {'paper':>8s} " + " ".join(f"{h:>13s}" for h in heads))
         for c in CELLS:
-            ref = paper["rms"].get(c) if paper else None
-            row = f"{c:7s} {ref if ref is not None else float('nan'):8.3f} "
+            row = f"{c:7s} {cell_text(paper['rms'].get(c), 8)} "
             for r in runs:
-                v = r["rms"][c]
-                mark = "" if ref is None else (" ✓" if v <= ref else " ✗")
-                row += f" {v:11.4f}{mark}"
+                has_goal = c in r["goal"]["rms"] and r["rms"][c] is not None
+                mark = (" ✓" if r["meets_goal"]["rms"][c] else " ✗") if has_goal else "  "
+                row += f" {cell_text(r['rms'][c], 11)}{mark}"
             lines.append(row)
+        for r in runs:
+            if r["outcome"] != "flown":
+                outcome = Outcome.from_record(r).describe()
+                lines.append(f"  {r['fidelity']} δ{r['mass_error']:+.1f}: {outcome}")
         lines.append("")
+    counts = {
+        kind: sum(r["outcome"] == kind for r in results) for kind in ("flown", "failsafe", "lost")
+    }
+    lines.append(
+        f"{len(results)} runs: {counts['flown']} flown to the end, "
+        f"{counts['failsafe']} ended in a failsafe, {counts['lost']} lost the vehicle"
+    )
     return "\n".join(lines)
 
 
@@ -346,17 +359,12 @@ def _main(argv: list[str] | None) -> int:
                 np.savez_compressed(out / "series.npz", series=log.time_series())
                 if not args.no_figures:
                     write_figures(log.time_series(), log.vehicle, out, spec.label)
-                paper = load_scenario(name).paper
                 title = (
                     f"scenario {name}, {fidelity} fidelity, {metrics['mode']}, {args.controller}, "
                     f"δ = {delta:+.1f}, seed {args.seed} — "
                     f"real-time factor {metrics['real_time_factor']:.1f}×"
                 )
-                print(format_table(title, metrics, paper))
-                if metrics.get("failsafe"):  # scored as flown: up to the failsafe, and after
-                    print(f"  ! the flight ended in a failsafe: {metrics['failsafe']}")
-                if metrics.get("lost"):
-                    print(f"  ! {metrics['lost']} (scored from t = {metrics['scored_from_s']} s)")
+                print(format_table(title, metrics))
                 print(f"  → {out}/metrics.json\n")
                 results.append(metrics)
     if len(results) > 1:

@@ -46,6 +46,7 @@ from ams_fc.flight_log import attitude_setpoints
 from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import dump_config
 from sim_plant.process import LOST_EXIT
+from tools.goals import Outcome
 from tools.ground import FAILSAFE_EXIT
 from tools.metrics import ErrorLog
 from tools.netem import LinkFault, fault_args
@@ -195,7 +196,7 @@ def run_mavlink(
             "generalized forces directly, which no actuator message carries); use --mode inproc"
         )
     scenario = load_scenario(spec.scenario)
-    config = plant_config(scenario, spec.seed, spec.wind_scale)
+    config = plant_config(scenario, spec)
     truth = config.vehicle
     duration = spec.duration if spec.duration is not None else scenario.duration
     dt_us = config.sim.dt_us
@@ -271,10 +272,12 @@ def run_mavlink(
     log = _score(scenario, truth, rows, np.load(setpoint_path), end_us, score_start)
     stats = json.loads((out / "fc_stats.json").read_text(encoding="utf-8"))
     plant_stats = json.loads((out / "plant_stats.json").read_text(encoding="utf-8"))
+    outcome = Outcome(
+        children.failsafe.removeprefix("ams-ground: failsafe: ") or None,
+        children.lost.removeprefix("ams-plant: ") or None,
+    )
     extra = {
         "mode": "mavlink",
-        "failsafe": children.failsafe.removeprefix("ams-ground: failsafe: ") or None,
-        "lost": children.lost.removeprefix("ams-plant: ") or None,
         "scored_from_s": score_start,
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
         "task_runs": {name: t["runs"] for name, t in stats["tasks"].items()},
@@ -298,7 +301,7 @@ def run_mavlink(
             "plant_answers": plant_stats["process"]["answers"],
             "plant_steps": plant_stats["process"]["steps"],
         }
-    return run_metrics(spec, scenario, log, duration, wall, extra), log
+    return run_metrics(spec, scenario, config, log, outcome, (duration, wall), extra), log
 
 
 def _wait_for_plant(

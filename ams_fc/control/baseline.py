@@ -9,14 +9,19 @@ The structure is PX4's multicopter stack (``mc_pos_control`` → ``mc_att_contro
     attitude P ──► body-rate PID ──► moments M = Î α + ω × Î ω       (BaselineAttitudeController,
       on the quaternion error   (D on the gyro)                        500 Hz, with the joints)
 
-    joints: τ = K_p (ζ_d − ζ) + K_d (ζ̇_d − ζ̇) + G_ζ(q)  (PD + gravity of the nominal arm)
+    joints: τ = M̂_ζζ(ζ) (ζ̈_d + K_p (ζ_d − ζ) + K_d (ζ̇_d − ζ̇)) + G_ζ(q)
+            (PD in acceleration units on the nominal arm's inertia, + its gravity)
 
 Every physical number comes from the controller's *nominal* vehicle (m̂, Î, the arm), never
 from the plant. Î is the nominal inertia about the body's centre of mass with the arm locked
 at its current angles, read off the nominal mass matrix: the hanging arm adds ~80 % to the
-roll and pitch inertia of the bare body. The joint gains are set from a bandwidth and a
-damping ratio on the joint inertias M̂₆₆, M̂₇₇ of the hanging arm, the largest M₆₆ takes (it
-falls with cos ζ₂), so the joints are never less damped than designed.
+roll and pitch inertia of the bare body. The joints are treated the same way, as the body
+is: the PD asks for a joint acceleration (a bandwidth and a damping ratio) and the nominal
+arm's joint-space inertia M̂_ζζ(ζ) turns it into torques. A PD on each joint's own inertia
+(M̂₆₆, M̂₇₇) ignores that the arm's inertia is nearly singular — with joint 1 free the
+elbow's effective inertia is a fifth of M̂₇₇ — and put the arm's fast mode past 300 rad/s,
+where the filtered encoders and the 2 ms period made it diverge (scenario I's joints swung
+47–101° RMS).
 
 Default gains follow from bandwidth targets (docs/mixer_baseline.md): position ~1 Hz
 (critically damped position/velocity cascade), attitude ~5 Hz, body rates ~20 Hz, joints
@@ -322,12 +327,9 @@ class BaselineAttitudeController:
         self._rate_max = np.array(config.attitude.rate_max)
         self._rate = _Pid(config.attitude.rate)
         self._torque_limit = vehicle.joint_torque_limit
-        # Joint gains from the inertias of the hanging arm: the largest M₆₆ (see module doc).
-        M0 = rb.mass_matrix(np.zeros(8), self._params)
         w = 2.0 * math.pi * config.joints.natural_frequency_hz
-        inertia = np.array([M0[6, 6], M0[7, 7]])
-        self.joint_kp = inertia * w**2  # N m/rad
-        self.joint_kd = inertia * 2.0 * config.joints.damping_ratio * w  # N m s/rad
+        self.joint_kp = w**2  # 1/s², on the joint accelerations (see the module doc)
+        self.joint_kd = 2.0 * config.joints.damping_ratio * w  # 1/s
 
     def reset(self) -> None:
         self._rate.reset()
@@ -365,13 +367,14 @@ class BaselineAttitudeController:
         inertia = rb.mass_matrix(level, self._params)[3:6, 3:6]
         moments = inertia @ alpha + rb.cross(omega, inertia @ omega)
         q = np.concatenate([state.position, state.euler, state.joint_angles])
-        G = rb.mass_matrix_and_bias(q, np.zeros(8), self._params)[2]
+        M, _, G = rb.mass_matrix_and_bias(q, np.zeros(8), self._params)
 
-        joint_torques = (
-            self.joint_kp * (sp.joint_angles - state.joint_angles)
+        joint_accel = (
+            sp.joint_accelerations
+            + self.joint_kp * (sp.joint_angles - state.joint_angles)
             + self.joint_kd * (sp.joint_rates - state.joint_rates)
-            + G[6:8]
         )
+        joint_torques = M[6:8, 6:8] @ joint_accel + G[6:8]
         return WrenchSetpoint(
             t_us=state.t_us,
             thrust=att_sp.thrust,

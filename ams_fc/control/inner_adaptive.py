@@ -2,14 +2,30 @@
 
 For α = [φ θ ψ ζ₁ ζ₂] and a desired α_d (with α̇_d, α̈_d from the command filter):
 
-    α̃ = α − α_d,   s = α̃̇ + Λ α̃                                         eq. (36)
-    α̇_r = α̇_d − Λ α̃,   α̈_r = α̈_d − Λ α̃̇                               eq. (37)
+    α̃ = α − α_d,   s = α̃̇ + v,   v = sat(Λ α̃)                          eq. (36)
+    α̇_r = α̇_d − v,   α̈_r = α̈_d − v̇                                   eq. (37)
     u_AMS = Y'(α, α̇, α̇_r, α̈_r) θ̂ − K_D s                               eq. (39)
     θ̂̇ = −Γ_θ Y'ᵀ s                                                       eq. (40)
 
 with the exact regressor of :mod:`ams_fc.control.regressor` (θ: the eight inertial
 parameters the 5-DOF dynamics are truly linear in, errata 8). Beyond the paper:
 
+- The reference velocity's feedback part is saturated per axis, v = sat(Λ α̃) at
+  ``rate_max`` (v̇ = Λ α̃̇ inside the limit, 0 on it) — PX4's ``MC_*RATE_MAX`` in this law's
+  terms. Inside the limit this is the paper's law. A large error (a heading knocked away by
+  a torque the rotors cannot answer, errata 4's wrapped yaw error jumping by 2π) then asks
+  for at most ``rate_max`` back, the short way, instead of a rate Λ·π that flips sign with
+  the wrap: spinning at 14 rad/s, the unsaturated P term alternated between braking and
+  driving the spin, and the vehicle turned four more times before it stopped. The
+  sliding-variable dynamics below do not change, so neither does the argument.
+- ``joint_bandwidth`` (> 0): the joints' block of K_D is ω_ζ M̂_ζζ(ζ), the nominal arm's
+  joint-space inertia at the current pose times a bandwidth, instead of diag(K_D₄, K_D₅).
+  The arm's inertia is nearly singular — with joint 1 free the elbow's effective inertia
+  M₇₇ − M₆₇²/M₆₆ is a fifth of M₇₇ — so a diagonal K_D puts the arm's fast mode
+  (an eigenvalue of M⁻¹K_D) at 270–400 rad/s, where the arm filter's lag and the 2 ms
+  period make it ring: the elbow's limit cycle on 12-bit encoders, hanging at ζ ≈ 0. Shaped
+  by M̂_ζζ every joint mode sits at ω_ζ. ω_ζ M̂_ζζ is symmetric positive definite, so
+  V̇ = −sᵀ K_D(α) s ≤ 0 below holds as for a constant K_D.
 - ``estimate_disturbance``: five constant-torque columns join the regressor, so the law
   also learns a slowly varying generalized torque d̂ (θ̂̇ = −Γ_d s for those): the scored
   disturbance torque and what the model leaves out act through the same channel. This is
@@ -47,15 +63,23 @@ _AXIAL = THETA_NAMES.index("I_axial")
 class InnerLoopConfig:
     """Gains per axis [φ θ ψ ζ₁ ζ₂]; adaptation per parameter (THETA_NAMES order)."""
 
-    # Defaults for real rotors: the 20 ms motor lag bounds the rate loop's crossover
-    # (K_D / I ≈ 25 rad/s) and the disturbance learning below it. Without actuator
-    # dynamics (the `paper` fidelity) far stiffer gains work: tools/params/paper.toml.
+    # Defaults for real rotors (docs/firmware.md, "Gains on real rotors"): with the motor
+    # lag compensated (ams_fc.control.motor_lag) the body axes are a rate loop of
+    # K_D / Î ≈ 125 rad/s (roll, pitch; Î ≈ 0.022 kg m² with the arm) and 60 rad/s (yaw)
+    # under an attitude loop Λ a factor 4 slower. Without actuator dynamics (the `paper`
+    # fidelity) other gains apply: tools/params/paper.toml.
     # The joints' rate gains are bounded by the arm filter's lag on 12-bit encoders: with
     # K_D = (0.15, 0.05) a hover with the arm hanging (ζ_d = 0) went into a limit cycle
     # after ~2 s and then lost the arm (tests/test_closed_loop.py::
     # test_take_off_from_the_ground_and_hover_with_the_arm_hanging).
-    Lambda: Vec5 = (10.0, 10.0, 6.0, 25.0, 25.0)  # 1/s, Λ_s (eq. (36))
-    K_D: Vec5 = (0.5, 0.5, 0.3, 0.1, 0.03)  # N m s, K_D (eq. (39))
+    Lambda: Vec5 = (30.0, 30.0, 15.0, 25.0, 25.0)  # 1/s, Λ_s (eq. (36))
+    # rad/s, the limit of sat(Λ α̃): PX4's MC_ROLLRATE_MAX … MC_YAWRATE_MAX (the baseline's
+    # values), and the joints' own.
+    rate_max: Vec5 = (6.0, 6.0, 3.0, 8.0, 8.0)
+    K_D: Vec5 = (2.8, 2.8, 1.1, 0.1, 0.03)  # N m s, K_D (eq. (39))
+    # rad/s, ω_ζ: > 0 replaces K_D's joint entries by ω_ζ M̂_ζζ(ζ) (see the module doc);
+    # 0 keeps the paper's diagonal K_D for the joints.
+    joint_bandwidth: float = 60.0
     Gamma: tuple[float, ...] = (2e-5, 2e-5, 2e-5, 1e-6, 1e-6, 1e-7, 2e-3, 2e-3)  # Γ_θ (eq. (40))
     theta_min_ratio: float = 0.25  # projection box: [ratio · nominal, …]
     theta_max_ratio: float = 4.0  # … and the upper side
@@ -69,8 +93,9 @@ class InnerLoopConfig:
     sigma: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("Lambda", "K_D", "Gamma_d", "disturbance_max"):
+        for name in ("Lambda", "rate_max", "K_D", "Gamma_d", "disturbance_max"):
             require_positive(getattr(self, name), name, allow_zero=name == "Gamma_d")
+        require_positive(self.joint_bandwidth, "joint_bandwidth", allow_zero=True)
         require(len(self.Gamma) == N_THETA, "Gamma", f"needs {N_THETA} entries")
         require_positive(self.Gamma, "Gamma", allow_zero=True)
         require(0.0 < self.theta_min_ratio < 1.0, "theta_min_ratio", "must be in (0, 1)")
@@ -94,8 +119,8 @@ def _wrap(angle: float) -> float:
 @njit(cache=True)
 def _law_step(
     alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, adapt, theta_hat, d_hat,
-    Lambda, K_D, Gamma, Gamma_d, d_max, sigma, theta_nominal, theta_lo, theta_hi,
-    estimate_disturbance, geometry,
+    Lambda, rate_max, K_D, joint_bandwidth, Gamma, Gamma_d, d_max, sigma, theta_nominal,
+    theta_lo, theta_hi, estimate_disturbance, geometry,
 ):  # fmt: skip
     """Eqs. (36)–(40) as in the module docstring; returns (τ, s, α̃, θ̂⁺, d̂⁺).
 
@@ -107,11 +132,22 @@ def _law_step(
     err = alpha - alpha_d
     err[2] = _wrap(err[2])
     err_dot = alpha_dot - alpha_d_dot
-    s = err_dot + Lambda * err
-    v_r = alpha_d_dot - Lambda * err
-    a_r = alpha_d_ddot - Lambda * err_dot
+    v = Lambda * err
+    v_dot = Lambda * err_dot
+    for i in range(v.shape[0]):  # v = sat(Λ α̃): constant, so v̇ = 0, on the limit
+        if abs(v[i]) > rate_max[i]:
+            v[i] = rate_max[i] if v[i] > 0.0 else -rate_max[i]
+            v_dot[i] = 0.0
+    s = err_dot + v
+    v_r = alpha_d_dot - v
+    a_r = alpha_d_ddot - v_dot
     Y = regressor(alpha, alpha_dot, v_r, a_r, p_ddot, geometry)
     tau = Y @ theta_hat - K_D * s
+    if joint_bandwidth > 0.0:  # K_D's joint block ω_ζ M̂_ζζ(ζ): M_ζζ depends on ζ alone
+        q = np.zeros(8)
+        q[6:8] = alpha[3:5]
+        M_zz = rb.mass_matrix(q, geometry)[6:8, 6:8]
+        tau[3:5] = tau[3:5] + K_D[3:5] * s[3:5] - joint_bandwidth * (M_zz @ s[3:5])
     if estimate_disturbance:
         tau = tau + d_hat
     if adapt:
@@ -132,6 +168,7 @@ class NonlinearAdaptiveController:
         c = self.config
         self._geometry = rb.pack(nominal)
         self._Lambda = np.array(c.Lambda)
+        self._rate_max = np.array(c.rate_max)
         self._K_D = np.array(c.K_D)
         self._Gamma = np.array(c.Gamma)
         self._Gamma_d = np.array(c.Gamma_d)
@@ -174,7 +211,8 @@ class NonlinearAdaptiveController:
         tau, s, err, self.theta_hat, self.d_hat = _law_step(
             alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot,
             p_ddot if c.coupling_feedforward else self._no_coupling, float(dt), bool(adapt),
-            self.theta_hat, self.d_hat, self._Lambda, self._K_D, self._Gamma, self._Gamma_d,
+            self.theta_hat, self.d_hat, self._Lambda, self._rate_max, self._K_D,
+            c.joint_bandwidth, self._Gamma, self._Gamma_d,
             self._d_max, c.sigma, self.theta_nominal, self._theta_lo, self._theta_hi,
             c.estimate_disturbance, self._geometry,
         )  # fmt: skip
