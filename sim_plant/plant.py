@@ -38,7 +38,7 @@ from sim_plant.sensors import SensorSuite
 from sim_plant.state import TruthSample
 from sim_plant.wind import DisturbanceGenerator, DrydenTurbulence
 
-__all__ = ["Plant", "PlantState", "PlantStats"]
+__all__ = ["Plant", "PlantState", "PlantStats", "disturbance_of"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,20 @@ class PlantStats:
 _PITCH_LIMIT = np.radians(89.5)
 
 
+def _random_streams(seed: int) -> list[np.random.SeedSequence]:
+    """The disturbance's, the wind's and the sensors' seeds: one SeedSequence spawned in a
+    fixed order, so adding a source later never reshuffles the streams of the others."""
+    return np.random.SeedSequence(seed).spawn(3)
+
+
+def disturbance_of(config: PlantConfig, seed: int | None = None) -> DisturbanceGenerator:
+    """The scored disturbance that ``Plant(config).reset(seed=seed)`` applies, step for
+    step, without flying (for tools that study the disturbance itself)."""
+    seed = config.sim.seed if seed is None else seed
+    rng = np.random.default_rng(_random_streams(seed)[0])
+    return DisturbanceGenerator(config.disturbance, config.sim.dt, rng)
+
+
 class Plant:
     def __init__(self, config: PlantConfig | None = None) -> None:
         self.config = config or PlantConfig()
@@ -100,9 +114,7 @@ class Plant:
         """Start over at t = 0 from ``state`` (default: landed). Returns the t = 0 samples."""
         state = state or PlantState.landed(self.config)
         seed = self.config.sim.seed if seed is None else seed
-        # One SeedSequence, spawned in a fixed order: adding a source later never
-        # reshuffles the streams of the existing ones.
-        dist_seq, wind_seq, sensor_seq = np.random.SeedSequence(seed).spawn(3)
+        dist_seq, wind_seq, sensor_seq = _random_streams(seed)
         self._disturbance = DisturbanceGenerator(
             self.config.disturbance, self._dt, np.random.default_rng(dist_seq)
         )

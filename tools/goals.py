@@ -40,12 +40,14 @@ _TIME_PREFIX = re.compile(r"^vehicle lost at t = [-0-9.]+ s: ")  # said once, in
 
 
 def goals(paper: PaperTable | None, fidelity: str) -> dict[str, dict[str, float]]:
-    """{"rms": {cell: goal}, "max": {cell: goal}} for the cells that have one."""
+    """{"rms": {cell: goal}, "max": {cell: goal}} for the cells that have one. A scenario
+    the paper did not fly (``pickup``) is held to the floors at `firmware` fidelity."""
+    if fidelity == "firmware":
+        cells = paper.rms if paper is not None else {}
+        rms = {c: max(cells.get(c, 0.0), FIRMWARE_FLOORS[c]) for c in CELLS}
+        return {"rms": rms, "max": {}}
     if paper is None:
         return {"rms": {}, "max": {}}
-    if fidelity == "firmware":
-        rms = {c: max(paper.rms[c], FIRMWARE_FLOORS[c]) for c in CELLS if c in paper.rms}
-        return {"rms": rms, "max": {}}
     return {"rms": dict(paper.rms), "max": dict(paper.max)}
 
 

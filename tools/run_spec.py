@@ -35,11 +35,26 @@ class RunSpec:
     # Campaigns vary these; a scored run keeps the defaults (the scenario as written).
     wind_scale: float = 1.0  # the scenario's disturbance ranges × this; 0: no disturbance
     params: tuple[tuple[str, float], ...] = ()  # firmware parameters (NAME, value), set last
+    # What limits a cell (docs/results.md): the same run with one part made ideal. ``state``
+    # "truth": the controller is fed the true state plus the noise profile (as at `paper`
+    # fidelity) instead of the EKF's estimate; ``motor_lag`` False: the rotors' time
+    # constant is one physics step (1 ms; an RK4 step needs τ ≳ Δt/2.8) instead of 20 ms.
+    state: str = "estimate"  # "estimate" | "truth"
+    motor_lag: bool = True
+
+    def __post_init__(self) -> None:
+        if self.state not in ("estimate", "truth"):
+            raise ValueError(f"state: must be 'estimate' or 'truth', got {self.state!r}")
+
+    @property
+    def ablated(self) -> bool:
+        return self.state != "estimate" or not self.motor_lag
 
     @property
     def label(self) -> str:
         d = f"d{self.mass_error:+.2f}"
-        return f"{self.scenario}_{self.fidelity}_{self.controller}_{d}_s{self.seed}"
+        ideal = ("_truth" if self.state == "truth" else "") + ("" if self.motor_lag else "_nolag")
+        return f"{self.scenario}_{self.fidelity}_{self.controller}_{d}_s{self.seed}{ideal}"
 
 
 def scored_disturbance(
@@ -80,7 +95,10 @@ def plant_config(scenario: Scenario, spec: RunSpec) -> PlantConfig:
             for name in ("force_min", "force_max", "torque_min", "torque_max")
         })  # fmt: skip
     config = dataclasses.replace(base, disturbance=d)
-    return with_overrides(config, {"sim.seed": spec.seed})
+    overrides = {"sim.seed": spec.seed}
+    if not spec.motor_lag:
+        overrides["vehicle.rotors.tau_motor"] = config.sim.dt
+    return with_overrides(config, overrides)
 
 
 def disturbance_record(config: PlantConfig, fidelity: str) -> dict:

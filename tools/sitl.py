@@ -97,7 +97,8 @@ def run_inproc(
         fw_config, system=dataclasses.replace(fw_config.system, controller=spec.controller)
     )
     paper = spec.fidelity == "paper"
-    firmware = Firmware(nominal, fw_config, external_state=paper)
+    external = paper or spec.state == "truth"  # the controller fed truth plus noise
+    firmware = Firmware(nominal, fw_config, external_state=external)
     if paper:
         load_param_file(firmware, PARAM_DIR / "paper.toml")
     for name, value in spec.params:
@@ -131,7 +132,7 @@ def run_inproc(
         t_us = plant.t_us
         if t_us % sp_period == 0:
             firmware.push(setpoint(scenario, t_us * 1e-6, truth, t_us), t_us)
-        if paper and t_us % inner_period == 0:
+        if external and t_us % inner_period == 0:
             firmware.push(state_source.state(plant.truth()))
         for s in samples:
             firmware.push(measurement(s, profile))

@@ -195,6 +195,10 @@ def run_mavlink(
             "--mode mavlink: only the firmware fidelity (the paper fidelity applies the "
             "generalized forces directly, which no actuator message carries); use --mode inproc"
         )
+    if spec.ablated:
+        raise ValueError(
+            "--mode mavlink: the ideal-part runs (true state, no motor lag) fly in process"
+        )
     scenario = load_scenario(spec.scenario)
     config = plant_config(scenario, spec)
     truth = config.vehicle

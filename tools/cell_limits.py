@@ -1,0 +1,103 @@
+"""What sets a cell: one run flown again with one part made ideal, and the tilt floor.
+
+    python -m tools.cell_limits II [--mass-error D] [--seed N] [--controller C] [--duration S]
+
+Flies the run at `firmware` fidelity in process as configured, then with the true state
+(plus the noise profile, as at `paper` fidelity) instead of the EKF's estimate, with the
+exact mass (δ = 0), without motor lag (1 ms), and with all three; prints every cell of
+each beside its goal. A cell that stays where it is whichever part is made ideal is set by
+none of them.
+
+The **tilt floor** of the end-effector cells needs no flight: a quadrotor can push
+sideways only by tilting its thrust, so to reject the disturbance force F(t) even a perfect
+controller — body exactly on r(t), joints exactly on ζ_d(t) — must tilt to the attitude
+whose thrust is m (p̈_d + g e₃) − F, and that tilt swings the arm about the body's centre:
+the end effector then misses FK(q_desired) (whose attitude is level) by
+(R(φ_n, θ_n) − I) r_ee. Its RMS over the scoring window, from the run's own disturbance
+realisation, is a lower bound no controller on this vehicle can beat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+
+from ams_common import rigid_body as rb
+from ams_fc.control.baseline import desired_tilt
+from sim_plant.plant import disturbance_of
+from tools.goals import goals
+from tools.metrics import cell_text
+from tools.run_spec import RunSpec, plant_config
+from tools.scenario import CELLS, load_scenario
+from tools.sitl import run_inproc
+
+__all__ = ["ablations", "main", "tilt_floor"]
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+def tilt_floor(spec: RunSpec) -> dict[str, float]:
+    """RMS (m) of the end effector's miss, per axis (Xe, Ye, Ze), of a perfect controller
+    that tilts to reject the run's disturbance force (module doc)."""
+    scenario = load_scenario(spec.scenario)
+    config = plant_config(scenario, spec)
+    vehicle, dt = config.vehicle, config.sim.dt
+    mass, packed = vehicle.total_mass, rb.pack(vehicle)
+    disturbance = disturbance_of(config)
+    duration = spec.duration if spec.duration is not None else scenario.duration
+    misses = []
+    for k in range(1, round(duration / dt) + 1):
+        force, _ = disturbance.step()  # applied over the step ending at t
+        t = k * dt
+        if t < scenario.score_start:
+            continue
+        ref = scenario.reference(t, vehicle)
+        phi, theta = desired_tilt(mass * (ref.acceleration + vehicle.g * _E3) - force, ref.yaw)
+        r_ee = rb.link_geometry(ref.joints[0], ref.joints[1], packed)[6]  # in B
+        tilted = rb.rotation(phi, theta, ref.yaw) @ r_ee
+        misses.append(tilted - rb.rotation(0.0, 0.0, ref.yaw) @ r_ee)
+    rms = np.sqrt(np.mean(np.square(misses), axis=0))
+    return dict(zip(("Xe", "Ye", "Ze"), rms.tolist(), strict=True))
+
+
+def ablations(spec: RunSpec) -> dict[str, RunSpec]:
+    """The run, and the same run with each part made ideal, then all of them."""
+    return {
+        "as configured": spec,
+        "true state": dataclasses.replace(spec, state="truth"),
+        "exact mass": dataclasses.replace(spec, mass_error=0.0),
+        "no motor lag": dataclasses.replace(spec, motor_lag=False),
+        "all three": dataclasses.replace(spec, state="truth", mass_error=0.0, motor_lag=False),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m tools.cell_limits", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("scenario")
+    p.add_argument("--mass-error", type=float, default=-0.2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--controller", choices=["adaptive", "baseline"], default="adaptive")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    args = p.parse_args(argv)
+    spec = RunSpec(args.scenario, "firmware", args.mass_error, args.seed, args.controller,
+                   args.duration)  # fmt: skip
+    goal = goals(load_scenario(spec.scenario).paper, "firmware")["rms"]
+    print(f"{spec.label}: RMS (m, deg) with one part made ideal")
+    print(f"{'run':14s} " + " ".join(f"{c:>8s}" for c in CELLS) + "  outcome")
+    print(f"{'goal':14s} " + " ".join(cell_text(goal.get(c), 8) for c in CELLS))
+    for name, run in ablations(spec).items():
+        m, _ = run_inproc(run)
+        print(f"{name:14s} " + " ".join(cell_text(m["rms"][c], 8) for c in CELLS) +
+              f"  {m['outcome']}", flush=True)  # fmt: skip
+    floor = tilt_floor(spec)
+    print(f"{'tilt floor':14s} " + " ".join(cell_text(floor.get(c), 8) if c in floor else f"{'':8s}"
+                                             for c in CELLS))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
