@@ -50,7 +50,7 @@ def pack(params: VehicleParams) -> np.ndarray:
 
 @njit(cache=True)
 def rotation(phi, theta, psi):
-    """R = Rz(ψ) Ry(θ) Rx(φ), body to world (conventions.md)."""
+    """R = Rz(ψ) Ry(θ) Rx(φ), body to world (docs/conventions.md)."""
     cf, sf = np.cos(phi), np.sin(phi)
     ct, st = np.cos(theta), np.sin(theta)
     cp, sp = np.cos(psi), np.sin(psi)
@@ -138,7 +138,7 @@ def add_transpose_product(h, J, v, s):
 
 @njit(cache=True)
 def link_geometry(zeta1, zeta2, c):
-    """Body-frame link directions and COM offsets (conventions.md, "The arm").
+    """Body-frame link directions and COM offsets (docs/conventions.md, "The arm").
 
     Returns d1, d2 (unit link directions), e1, e2 (their derivatives w.r.t. the absolute
     link angles), r1, r2 (COM positions in B) and r_ee (end effector in B).
@@ -318,7 +318,7 @@ def mass_matrix_and_bias(q, qd, c):
 
 @njit(cache=True)
 def check_state(q, qd):
-    """Refuse non-finite states and the Euler singularity θ = ±90° (conventions.md)."""
+    """Refuse non-finite states and the Euler singularity θ = ±90° (docs/conventions.md)."""
     for i in range(8):
         if not np.isfinite(q[i]):
             raise ValueError("q: state must be finite")

@@ -1,4 +1,4 @@
-"""Physical description of the aerial manipulator: Table I of the paper and conventions.md.
+"""Physical description of the aerial manipulator: Table I of the paper and docs/conventions.md.
 
 One dataclass describes a vehicle. The plant holds the *truth* instance; the flight
 controller holds its own *nominal* instance (``truth.with_mass_error(δ)`` in the scored
@@ -45,7 +45,7 @@ class RotorParams:
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Quadrotor body + 2-link arm (paper Table I; conventions.md for the rest)."""
+    """Quadrotor body + 2-link arm (paper Table I; docs/conventions.md for the rest)."""
 
     m_b: float = 2.8  # kg
     I_b: tuple[float, float, float] = (12e-3, 12e-3, 16e-3)  # kg m², principal, about the COM
@@ -91,7 +91,7 @@ class VehicleParams:
     def with_payload(self, mass: float) -> VehicleParams:
         """The vehicle after the gripper takes a point payload of ``mass`` kg at the tip.
 
-        Within the model's thin-rod links (COM at mid-length, conventions.md) the payload
+        Within the model's thin-rod links (COM at mid-length, docs/conventions.md) the payload
         joins link 2: its mass adds to m₂ and its inertia about the link's centre,
         mass · (L₂/2)², to I₂.
         """
@@ -107,7 +107,7 @@ class VehicleParams:
 
 # PX4 quad-X: motor k sits at angle ANGLES[k] from +x (FLU, counter-clockwise seen from
 # above) and spins SPIN[k] (+1 counter-clockwise seen from above, -1 clockwise).
-# 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW (architecture.md).
+# 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW (docs/conventions.md).
 _ROTOR_ANGLES_DEG = (-45.0, 135.0, 45.0, -135.0)
 ROTOR_SPIN = (1, 1, -1, -1)
 

@@ -5,7 +5,7 @@ measurements and offboard setpoints and :meth:`Firmware.advance_to` with the tim
 outputs are read from the ``actuator_outputs`` (rotor speeds) or ``wrench_setpoint``
 (the paper's U₁…U₄, τ) topics.
 
-Tasks, in priority order at equal due times (architecture.md rates by default):
+Tasks, in priority order at equal due times (docs/conventions.md rates by default):
 
     estimator  250 Hz   IMU prediction for every queued sample, aiding updates → vehicle_state
     commander  100 Hz   arming, modes, failsafes → trajectory_setpoint (what to fly)

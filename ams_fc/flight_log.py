@@ -1,7 +1,7 @@
 """The firmware's own record of what it commanded: every attitude setpoint of the outer loop.
 
 Scoring needs it: the φ and θ cells of the paper's tables are errors against the commanded
-φ_d, θ_d *that the outer loop produced at that moment* (scenarios.md), which only the
+φ_d, θ_d *that the outer loop produced at that moment* (docs/conventions.md), which only the
 firmware knows. One row per outer-loop publication; between rows the command is carried
 along its own derivatives, as the inner loop does (:meth:`AttitudeSetpoint.euler_at`).
 The file is an :class:`~ams_common.npy_log.NpyLog`: valid after every write, at most half a

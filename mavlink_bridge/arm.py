@@ -15,7 +15,7 @@ forwarding) pass it on untouched and pymavlink, QGroundControl's MAVLink inspect
 | ``ARM_SP`` | ground → FC | ζ₁, ζ₂, ζ̇₁, ζ̇₂, ζ̈₁, ζ̈₂ |
 | ``ARM_STATE`` | FC → ground | ζ₁, ζ₂, ζ̇₁, ζ̇₂, ζ_d1, ζ_d2, τ₁, τ₂ |
 
-Joint angles are scalars about the body's right-pointing axis (conventions.md, "The
+Joint angles are scalars about the body's right-pointing axis (docs/conventions.md, "The
 arm"); they read the same in FLU and FRD, so unlike every vector they are not flipped.
 ``array_id`` is the layout's version (1 for all three): change a layout, bump it, and
 old decoders refuse the new messages instead of misreading them.
@@ -62,7 +62,7 @@ class ArmEncoders:
     """Plant → FC: the arm's joint encoder readings."""
 
     t_us: int
-    angles: np.ndarray  # (2,) rad, [ζ₁, ζ₂] (conventions.md "The arm")
+    angles: np.ndarray  # (2,) rad, [ζ₁, ζ₂] (docs/conventions.md "The arm")
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,7 +172,7 @@ _TORQUE = (_JOINT_TORQUE_RANGE_NM, "N m")
 def encode_arm_encoders(t_us: int, angles: ArrayLike) -> mavlink.MAVLink_debug_float_array_message:
     """Joint encoders (plant → FC): DEBUG_FLOAT_ARRAY "ARM_ENC", data = [ζ₁, ζ₂] rad.
 
-    Joint angles are scalars about the body's right-pointing axis (conventions.md): they
+    Joint angles are scalars about the body's right-pointing axis (docs/conventions.md): they
     are the same numbers in FLU and FRD, so nothing is flipped.
     """
     return _encode_arm(ARM_ENCODERS, t_us, [("angles", angles, *_ANGLE)])

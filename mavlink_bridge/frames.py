@@ -1,7 +1,7 @@
 """THE conversion between the project's frames (world NWU, body FLU) and MAVLink's (NED, FRD).
 
 Inside the project the world frame W is x north, y west, z up and the body frame B is
-x forward, y left, z up (conventions.md). PX4 and MAVLink use NED (x north, y east, z down)
+x forward, y left, z up (docs/conventions.md). PX4 and MAVLink use NED (x north, y east, z down)
 and FRD (x forward, y right, z down). Both pairs differ by the same half turn about x::
 
     F = diag(1, −1, −1) = Rx(π)
@@ -31,7 +31,7 @@ matrices ``(..., 3, 3)``, quaternions ``(..., 4)``, Euler triples ``(..., 3)`` a
 ``[φ, θ, ψ]``. They return new float64 arrays and never modify their input.
 
 Nothing else in the project converts between these frames; if a module needs NED or FRD,
-it calls this one (conventions.md).
+it calls this one (docs/conventions.md).
 """
 
 from __future__ import annotations

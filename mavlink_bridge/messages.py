@@ -107,7 +107,7 @@ __all__ = [
 # ---------------------------------------------------------------------------------------------
 
 #: Standard gravity g₀, m/s²: the definition of the unit "mG" (milli-g) of HIL_STATE_QUATERNION.
-#: Not the model's g = 9.81 (conventions.md): a unit is a unit.
+#: Not the model's g = 9.81 (docs/conventions.md): a unit is a unit.
 STANDARD_GRAVITY = 9.80665
 
 # HIL_SENSOR.fields_updated groups exactly as PX4 reads them (SimulatorMavlink.hpp,

@@ -9,7 +9,7 @@ which ``pymavlink.mavutil.mavlink_connection("x.tlog")``, ``mavlogdump.py``, MAV
 and QGroundControl's log replay read. The low two bits of the timestamp are read by
 pymavlink as a link id; a single-link log does not care.
 
-Durability (architecture.md: a crash or Ctrl-C loses at most the last second):
+Durability (docs/conventions.md: a crash or Ctrl-C loses at most the last second):
 
 * a background thread flushes buffered data to the OS every ``flush_interval_s``
   (default 0.5 s) whenever something was written since, so even a SIGKILL loses at most

@@ -1,10 +1,10 @@
 """The plant's configuration: one typed tree, loadable from TOML, validated on load.
 
-    [vehicle]          the truth (Table I + conventions.md), ams_common.vehicle.VehicleParams
+    [vehicle]          the truth (Table I + docs/conventions.md), ams_common.vehicle.VehicleParams
     [vehicle.rotors]
     [nominal]          the controller's copy: mass_error δ (nominal = truth × (1 + δ))
     [sim]              step, seed
-    [disturbance]      the scored force/torque disturbance (scenarios.md)
+    [disturbance]      the scored force/torque disturbance (docs/conventions.md)
     [wind], [aero]     the physical Dryden wind field and the drag it acts through
     [contact]          ground contact at the landing gear
     [sensors.*]        the sensor profile (lab or outdoor values)

@@ -1,4 +1,4 @@
-"""Public dynamics API of the aerial manipulator (conventions.md, "Public dynamics API").
+"""Public dynamics API of the aerial manipulator (docs/conventions.md, "Public dynamics API").
 
     M(q) q̈ + C(q, q̇) q̇ + G(q) = τ                                   paper eq. (13)
 

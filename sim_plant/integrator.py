@@ -15,7 +15,7 @@ to [ω_min, ω_max], first-order motor lag τ_m ω̇ = ω_cmd − ω, thrust k_f
 k_m ω², joint torques clamped to ±limit. With INPUT_WRENCH (the `paper` fidelity) U and τ_ζ
 are applied exactly as given and the rotor states stay frozen.
 
-Generalized force (conventions.md, eq. (13)):
+Generalized force (docs/conventions.md, eq. (13)):
     τ = [R e₃ U₁ + F_ext + F_drag,  Wᵀ (M_B + M_ext),  τ_ζ] + τ_contact     (errata 4)
 """
 

@@ -222,7 +222,7 @@ class MagConfig:
     ``field_nwu_gauss`` is the Earth field in the world frame W (NWU). The default is
     Zürich's, as PX4 SITL: (N, E, D) = (0.21, 0.0, 0.42) G from the WMM, i.e. NWU
     (0.21, −0.0, −0.42) — pointing north and down. It is stored in W directly so that no
-    NED/NWU flip happens outside the MAVLink bridge (conventions.md).
+    NED/NWU flip happens outside the MAVLink bridge (docs/conventions.md).
     """
 
     rate_hz: float = 100.0
@@ -303,9 +303,9 @@ class SensorProfile:
 
 PROFILES: Mapping[str, SensorProfile] = types.MappingProxyType(
     {
-        # scenarios.md, "Noise profile lab" (default for scored runs).
+        # docs/conventions.md, noise profile lab (default for scored runs).
         "lab": SensorProfile(imu=ImuConfig(), mocap=MocapConfig(), encoders=EncoderConfig()),
-        # scenarios.md, profile outdoor: GPS, baro and magnetometer instead of mocap.
+        # docs/conventions.md, profile outdoor: GPS, baro and magnetometer instead of mocap.
         "outdoor": SensorProfile(
             imu=ImuConfig(),
             gps=GpsConfig(),

@@ -47,7 +47,7 @@ def rotor_input(speeds, joint_torques=(0.0, 0.0)) -> np.ndarray:
 def test_hover_speed_balances_weight():
     w = VEHICLE.hover_rotor_speed()
     assert VEHICLE.total_mass * VEHICLE.g == pytest.approx(4 * VEHICLE.rotors.k_f * w**2)
-    assert w == pytest.approx(817.8, abs=0.1)  # conventions.md: ≈ 817 rad/s at 3.0 kg
+    assert w == pytest.approx(817.8, abs=0.1)  # docs/conventions.md: ≈ 817 rad/s at 3.0 kg
     x = hover_state()
     u = rotor_input(np.full(4, w))
     dx = derivative(x, u, INPUT_ROTORS, *ARGS)

@@ -42,7 +42,7 @@ F32 = dict(rtol=2e-7, atol=1e-7)  # float32 on the wire: 24-bit mantissa
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 vectors = hnp.arrays(np.float64, 3, elements=finite)
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
-# Pitch away from ±90°, where Z-Y-X Euler angles are singular (conventions.md).
+# Pitch away from ±90°, where Z-Y-X Euler angles are singular (docs/conventions.md).
 pitches = st.floats(-1.5, 1.5, allow_nan=False)
 eulers = st.tuples(angles, pitches, angles).map(np.array)
 
@@ -103,7 +103,7 @@ def test_rotation_and_euler_round_trips(e):
 @PROPERTY
 @given(eulers, vectors)
 def test_euler_rule_agrees_with_the_rotation_conversion(e, v):
-    """φ_frd = φ, θ_frd = −θ, ψ_ned = −ψ is the same attitude as F R F (conventions.md)."""
+    """φ_frd = φ, θ_frd = −θ, ψ_ned = −ψ is the same attitude as F R F (docs/conventions.md)."""
     R = frames.rotation_from_euler(e)
     R_ned = frames.rotation_nwu_to_ned(R)
     assert np.allclose(frames.rotation_from_euler(frames.euler_nwu_to_ned(e)), R_ned, atol=1e-12)

@@ -130,7 +130,7 @@ def test_physical_wind_pushes_through_drag():
 
 
 def test_a_tumble_past_the_euler_singularity_is_a_clear_error():
-    """Z-Y-X Euler angles end at θ = ±90° (conventions.md): a vehicle pitching through it
+    """Z-Y-X Euler angles end at θ = ±90° (docs/conventions.md): a vehicle pitching through it
     is lost — a FloatingPointError saying so, not a state of garbage."""
     config = with_overrides(PlantConfig(), {"disturbance.enabled": False})
     plant = Plant(config)

@@ -1,5 +1,5 @@
 """`ams-sitl --mode mavlink`: the three real processes over UDP on 127.0.0.1 reproduce the
-in-process flight (architecture.md: "the same seed gives the same flight in-process and
+in-process flight (docs/conventions.md: "the same seed gives the same flight in-process and
 over UDP").
 
 How exactly (docs/fc_process.md): not bit for bit. The wire carries float32 (HIL_SENSOR,

@@ -8,7 +8,7 @@ call, and that, not arithmetic, is what they cost. This tool derives the same eq
 motion symbolically (sympy) and prints them as straight-line scalar Python that numba compiles
 without a single temporary array.
 
-Derivation (conventions.md, docs/model.md — the model of ``rigid_body.py``)
+Derivation (docs/conventions.md, docs/model.md — the model of ``rigid_body.py``)
 --------------------------------------------------------------------------
 q = [X Y Z φ θ ψ ζ₁ ζ₂], R = Rz(ψ) Ry(θ) Rx(φ) (body B to world W, z up). The body angular
 velocity ω_b (in B) is *derived* here, as the vee of Rᵀ Ṙ, and checked against W(Φ) Φ̇.

@@ -1,4 +1,4 @@
-"""Scoring of a run (scenarios.md): errors of the true state against the desired one,
+"""Scoring of a run (docs/conventions.md): errors of the true state against the desired one,
 sampled every physics step in the scoring window; RMS and max per cell; the table beside
 the paper's.
 """

@@ -53,7 +53,7 @@ def plant_config(scenario: Scenario, seed: int, wind_scale: float = 1.0) -> Plan
 def run_metrics(
     spec: RunSpec, scenario: Scenario, log: ErrorLog, duration: float, wall: float, extra: dict
 ) -> dict:
-    """metrics.json: the scenarios.md schema first, then this project's extras."""
+    """metrics.json: the docs/conventions.md schema first, then this project's extras."""
     cells = log.metrics()
     return {
         "scenario": scenario.name,

@@ -1,4 +1,4 @@
-"""Scenarios as data: `tools/scenarios/<NAME>.toml`, loaded by name (scenarios.md).
+"""Scenarios as data: `tools/scenarios/<NAME>.toml`, loaded by name (docs/conventions.md).
 
 A scenario gives the reference (position, joints, yaw and their derivatives) as a function
 of time, the scoring window, the initial state and its disturbance. Two kinds exist:

@@ -7,7 +7,7 @@
 
 SCENARIO is a name from tools/scenarios (I, II, …), a TOML path, or ``all`` (I and II).
 Several fidelities and mass errors may be given comma-separated; every combination is
-flown. Each run writes DIR/<run>/metrics.json (scenarios.md schema plus extras), figures
+flown. Each run writes DIR/<run>/metrics.json (docs/conventions.md schema plus extras), figures
 (positions, angles, end effector) and the time series (series.npz); the table beside the
 paper's is printed.
 

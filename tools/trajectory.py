@@ -96,7 +96,7 @@ def ramped_phase(t: float, timing: CircleTiming) -> tuple[float, float, float]:
 def planar_ik(x: float, z: float, L1: float, L2: float, elbow_up: bool = True) -> np.ndarray:
     """ζ = (ζ₁, ζ₂) placing the tip at (x, z) relative to joint 1 in the arm's plane.
 
-    Link directions are (sin ζ, −cos ζ) with ζ the absolute angle (conventions.md);
+    Link directions are (sin ζ, −cos ζ) with ζ the absolute angle (docs/conventions.md);
     ``elbow_up`` picks the branch ζ₂ < 0. Raises ValueError if the point is out of reach.
     """
     d = -z  # distance below the joint

@@ -1,6 +1,6 @@
 """Rotation helpers of the estimator: unit quaternions, SO(3) exp/log, Z-Y-X Euler angles.
 
-Conventions (conventions.md): a quaternion is ``(w, x, y, z)`` and rotates body B vectors
+Conventions (docs/conventions.md): a quaternion is ``(w, x, y, z)`` and rotates body B vectors
 into the world W, ``R = Rz(ψ) Ry(θ) Rx(φ)``. Products are Hamilton's, ``q ⊗ p``, so that
 ``R(q ⊗ p) = R(q) R(p)``.
 
