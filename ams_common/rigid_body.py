@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 
 # Layout of the packed parameter vector. The kernels read it by these indices.
@@ -46,22 +47,6 @@ def pack(params: VehicleParams) -> np.ndarray:
         [p.m_b, *p.I_b, p.m1, p.m2, p.L1, p.L2, p.I1, p.I2, p.I_axial, *p.arm_base, p.g],
         dtype=np.float64,
     )
-
-
-@njit(cache=True)
-def rotation(phi, theta, psi):
-    """R = Rz(ψ) Ry(θ) Rx(φ), body to world (docs/conventions.md)."""
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(psi), np.sin(psi)
-    R = np.array(
-        [
-            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-            [-st, ct * sf, ct * cf],
-        ]
-    )
-    return R
 
 
 @njit(cache=True)

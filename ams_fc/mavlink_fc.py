@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common import geodesy
 from ams_common.realtime import freeze_heap, request_fifo_priority
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
@@ -79,7 +80,6 @@ from ams_fc.topics import (
     PoseMeasurement,
 )
 from ams_fc.warmup import warm_up
-from mavlink_bridge import geodesy
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.signing import SigningPolicy, load_key

@@ -3,7 +3,6 @@
 The lowest layer of the project: ``ams_fc`` and ``sim_plant`` both use it, it uses neither.
 
 * :mod:`mavlink_bridge.frames` — THE one NWU/FLU ↔ NED/FRD conversion.
-* :mod:`mavlink_bridge.geodesy` — lat/lon ↔ local NWU (PX4's map projection).
 * :mod:`mavlink_bridge.messages` — encoders/decoders of every message the project uses,
   values in the project's frames and SI units on one side, pymavlink messages on the other
   (the arm's DEBUG_FLOAT_ARRAY layouts live in :mod:`mavlink_bridge.arm`).

@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.typed_config import require, require_finite, require_positive
 
 __all__ = [
@@ -96,7 +97,7 @@ def new_anchors(n_feet: int) -> np.ndarray:
 @njit(cache=True)
 def lowest_foot_height(q, feet):
     """Height (W z) of the lowest foot, m."""
-    R = rb.rotation(q[3], q[4], q[5])
+    R = rotation(q[3], q[4], q[5])
     lowest = np.inf
     for n in range(feet.shape[0]):
         f = feet[n]

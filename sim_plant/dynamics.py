@@ -21,6 +21,7 @@ import numpy as np
 
 from ams_common import generated_dynamics as generated
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 
 __all__ = [
@@ -148,7 +149,7 @@ def end_effector_position(q, params: VehicleParams | None = None) -> np.ndarray:
     """Tip of link 2 in W (m), shape (3,)."""
     q, _ = _state(q)
     c = _constants(params)
-    R = rb.rotation(q[3], q[4], q[5])
+    R = rotation(q[3], q[4], q[5])
     r_ee = rb.link_geometry(q[6], q[7], c)[6]
     return q[0:3] + R @ r_ee
 

@@ -28,6 +28,7 @@ from numba import njit
 
 from ams_common import generated_dynamics as generated
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.typed_config import require_positive
 from ams_common.vehicle import VehicleParams, allocation_matrix
 from sim_plant.contact import ContactConfig, contact_generalized_force, update_anchors
@@ -127,7 +128,7 @@ def derivative(x, u, mode, anchors, body, allocation, actuators, feet, contact):
         wrench[:] = u[0:4]
         tau_j[:] = u[4:6]
 
-    R = rb.rotation(q[3], q[4], q[5])
+    R = rotation(q[3], q[4], q[5])
     T = rb.euler_rate_matrix(q[4], q[5])
     W = rb.body_rate_matrix(q[3], q[4])
     tau = contact_generalized_force(q, qd, R, T, feet, contact, anchors)
@@ -163,7 +164,7 @@ def rk4_step(x, u, mode, dt, anchors, body, allocation, actuators, feet, contact
     x_next = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     q, qd = x_next[0:8], x_next[8:16]
     if np.isfinite(x_next).all():
-        R = rb.rotation(q[3], q[4], q[5])
+        R = rotation(q[3], q[4], q[5])
         T = rb.euler_rate_matrix(q[4], q[5])
         update_anchors(q, qd, R, T, feet, contact, anchors)
     return x_next

@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.typed_config import all_finite
 from ams_common.vehicle import VehicleParams
 from sim_plant.commands import RotorCommand, WrenchCommand, as_vector
@@ -220,7 +221,7 @@ def _truth(x, u, mode, anchors, g, body, allocation, actuators, feet, contact):
     products; ``@`` is numpy's BLAS here too, so the values are the numpy ones.
     """
     q, qd = x[0:8].copy(), x[8:16].copy()
-    R = rb.rotation(q[3], q[4], q[5])
+    R = rotation(q[3], q[4], q[5])
     W = rb.body_rate_matrix(q[3], q[4])
     # p̈ at this instant under the held input: what the accelerometer feels.
     xdot = derivative(x, u, mode, anchors, body, allocation, actuators, feet, contact)

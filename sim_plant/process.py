@@ -53,12 +53,12 @@ from typing import Any, NoReturn
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common.geodesy import local_to_geodetic
 from ams_common.npy_log import NpyLog
 from ams_common.realtime import freeze_heap, request_fifo_priority
-from mavlink_bridge import frames
+from ams_common.rotations import quaternion_from_rotation
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
-from mavlink_bridge.geodesy import local_to_geodetic
 from mavlink_bridge.transport import LinkStats, UdpEndpoint
 from sim_plant.commands import RotorCommand
 from sim_plant.config import PlantConfig, load_config
@@ -457,7 +457,7 @@ class PlantProcess:
         # p̈ = R f_b − g e₃: the kinematic acceleration HIL_STATE_QUATERNION carries.
         accel = R @ truth.specific_force_body - np.array([0.0, 0.0, self.config.vehicle.g])
         return mm.encode_hil_state_quaternion(
-            t_us, frames.quaternion_from_rotation(R), truth.omega_body, lat, lon, alt,
+            t_us, quaternion_from_rotation(R), truth.omega_body, lat, lon, alt,
             truth.velocity, accel,
         )  # fmt: skip
 

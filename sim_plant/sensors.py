@@ -42,13 +42,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ams_common.typed_config import require, require_count, require_finite, require_positive
-from mavlink_bridge.geodesy import (
+from ams_common.geodesy import (
     EARTH_RADIUS_M,
     geodetic_to_local,
     local_to_geodetic,
     reproject,
 )
+from ams_common.rotations import quat_exp, quat_from_rotation, quat_multiply, quat_normalize
+from ams_common.typed_config import require, require_count, require_finite, require_positive
 from sim_plant.state import TruthSample
 
 __all__ = [
@@ -411,23 +412,6 @@ def isa_temperature_c(altitude_m: float) -> float:
     return ISA_T0_C - ISA_LAPSE_K_PER_M * altitude_m
 
 
-def _quat_from_matrix(m: list[list[float]]) -> tuple[float, float, float, float]:
-    """Unit quaternion (w, x, y, z) of rotation matrix ``m`` (Shepperd: the stable branch)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        return 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    if m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        return (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    if m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        return (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-    return (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-
-
 # ---------------------------------------------------------------------------------------------
 # Sensor models. Each draws its normals into a preallocated buffer in one call, works on
 # Python floats (cheaper than numpy for 3-vectors) and allocates only the sample it returns.
@@ -494,24 +478,12 @@ class _Mocap:
         x, y, zz = truth.q[0:3].tolist()
         sp = self._sp
         position = _frozen((x + sp * z[0], y + sp * z[1], zz + sp * z[2]))
-        w, a, b, c = _quat_from_matrix(truth.R.tolist())
-        # δq = Exp(r), r the body-frame axis-angle error; q_meas = q ⊗ δq (R_meas = R Exp(r)).
+        # δq = Exp(r), r the body-frame axis-angle error; q_meas = q ⊗ δq (R_meas = R Exp(r)),
+        # unit and with the canonical sign w ≥ 0 (the same attitude, the same quaternion).
         sa = self._sa
-        rx, ry, rz = sa * z[3], sa * z[4], sa * z[5]
-        angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if angle > 0.0:
-            k = math.sin(0.5 * angle) / angle
-            dw, dx, dy, dz = math.cos(0.5 * angle), k * rx, k * ry, k * rz
-            w, a, b, c = (
-                w * dw - a * dx - b * dy - c * dz,
-                w * dx + a * dw + b * dz - c * dy,
-                w * dy - a * dz + b * dw + c * dx,
-                w * dz + a * dy - b * dx + c * dw,
-            )
-        n = math.sqrt(w * w + a * a + b * b + c * c)
-        if w < 0.0:  # canonical sign: the same attitude always gives the same quaternion
-            n = -n
-        return MocapSample(t, position, _frozen((w / n, a / n, b / n, c / n)))
+        dq = quat_exp(sa * z[3], sa * z[4], sa * z[5])
+        q = quat_normalize(quat_multiply(quat_from_rotation(truth.R.tolist()), dq))
+        return MocapSample(t, position, _frozen(q))
 
 
 class _Gps:

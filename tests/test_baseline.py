@@ -14,7 +14,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ams_common.rigid_body import rotation
+from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 from ams_fc.control.baseline import (
     BaselineAttitudeController,

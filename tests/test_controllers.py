@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 from ams_fc.control.command_filter import CommandFilter, CommandFilterConfig
 from ams_fc.control.inner_adaptive import InnerLoopConfig, NonlinearAdaptiveController
@@ -115,7 +116,7 @@ def test_mrac_hover_equilibrium_and_gravity_sign():
 def test_exact_inversion_points_the_thrust_along_u(horizontal, vertical, yaw):
     u = np.array([horizontal[0], horizontal[1], vertical])
     phi, theta, psi = desired_attitude(u, yaw, "exact", max_tilt=np.pi / 2)
-    b3 = rb.rotation(phi, theta, psi)[:, 2]
+    b3 = rotation(phi, theta, psi)[:, 2]
     np.testing.assert_allclose(b3, u / np.linalg.norm(u), atol=1e-12)
 
 
@@ -145,7 +146,7 @@ def test_body_moments_invert_the_virtual_power_map(euler, tau_phi):
 def test_collective_thrust_gives_the_vertical_force():
     euler = np.array([0.2, -0.1, 0.5])
     U1 = collective_thrust(np.array([0.0, 0.0, 30.0]), euler, 0.5)
-    assert (rb.rotation(*euler)[:, 2] * U1)[2] == pytest.approx(30.0)
+    assert (rotation(*euler)[:, 2] * U1)[2] == pytest.approx(30.0)
 
 
 # -- the exact regressor (errata 8) ---------------------------------------------------------

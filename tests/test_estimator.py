@@ -24,6 +24,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
 
+from ams_common.rotations import (
+    euler_from_rotation,
+    quat_exp,
+    quat_from_euler,
+    quat_multiply,
+    quat_to_rotation,
+    rotation,
+    rotation_log,
+)
 from ams_common.typed_config import from_mapping
 from ams_fc.estimation import (
     LAB_SENSORS,
@@ -42,15 +51,6 @@ from ams_fc.estimation import (
     ticks,
 )
 from ams_fc.estimation.gating import Gate
-from ams_fc.estimation.rotations import (
-    euler_from_rotation,
-    quat_exp,
-    quat_from_euler,
-    quat_multiply,
-    quat_to_rotation,
-    rotation_from_euler,
-    rotation_log,
-)
 from ams_fc.estimation.vehicle_ekf import ATT, DIM_X, VehicleEkf
 from ams_fc.topics import (
     BaroMeasurement,
@@ -177,7 +177,7 @@ def assert_unchanged(before: list, after: list) -> None:
 
 def attitude_error(state: VehicleState, truth: Truth, i: int) -> np.ndarray:
     """Log(R̂ᵀ R_true), rad."""
-    return rotation_log(rotation_from_euler(*state.euler).T @ rotation_from_euler(*truth.euler[i]))
+    return rotation_log(rotation(*state.euler).T @ rotation(*truth.euler[i]))
 
 
 def run_until(est: Estimator, measurements: list[Measurement], t_end_us: int) -> list:
@@ -619,9 +619,9 @@ def test_euler_quaternion_rotation_round_trip(phi, theta, psi):
     Rz = np.array([[c(psi), -s(psi), 0], [s(psi), c(psi), 0], [0, 0, 1]])
     Ry = np.array([[c(theta), 0, s(theta)], [0, 1, 0], [-s(theta), 0, c(theta)]])
     Rx = np.array([[1, 0, 0], [0, c(phi), -s(phi)], [0, s(phi), c(phi)]])
-    R = rotation_from_euler(phi, theta, psi)
+    R = rotation(phi, theta, psi)
     np.testing.assert_allclose(R, Rz @ Ry @ Rx, atol=1e-12)
-    np.testing.assert_allclose(rotation_from_euler(*euler_from_rotation(R)), R, atol=1e-9)
+    np.testing.assert_allclose(rotation(*euler_from_rotation(R)), R, atol=1e-9)
 
 
 @DERANDOMIZED

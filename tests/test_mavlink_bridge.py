@@ -27,7 +27,8 @@ from hypothesis.extra import numpy as hnp
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge import frames, geodesy
+from ams_common import geodesy, rotations
+from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.tlog import TlogWriter
@@ -89,10 +90,10 @@ def test_vector_flips_are_involutions_equal_to_the_flip_matrix(v):
 @PROPERTY
 @given(eulers)
 def test_rotation_and_euler_round_trips(e):
-    R = frames.rotation_from_euler(e)
+    R = rotations.rotation_from_euler(e)
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert np.allclose(R, rot_z(e[2]) @ rot_y(e[1]) @ rot_x(e[0]), atol=1e-12)
-    assert np.allclose(frames.euler_from_rotation(R), e, atol=1e-9)
+    assert np.allclose(rotations.euler_from_rotation(R), e, atol=1e-9)
     R_ned = frames.rotation_nwu_to_ned(R)
     assert np.allclose(R_ned, frames.FLIP @ R @ frames.FLIP, atol=1e-12)
     assert np.allclose(frames.rotation_ned_to_nwu(R_ned), R, atol=1e-12)
@@ -104,11 +105,11 @@ def test_rotation_and_euler_round_trips(e):
 @given(eulers, vectors)
 def test_euler_rule_agrees_with_the_rotation_conversion(e, v):
     """φ_frd = φ, θ_frd = −θ, ψ_ned = −ψ is the same attitude as F R F (docs/conventions.md)."""
-    R = frames.rotation_from_euler(e)
+    R = rotations.rotation_from_euler(e)
     R_ned = frames.rotation_nwu_to_ned(R)
-    assert np.allclose(frames.rotation_from_euler(frames.euler_nwu_to_ned(e)), R_ned, atol=1e-12)
+    assert np.allclose(rotations.rotation_from_euler(frames.euler_nwu_to_ned(e)), R_ned, atol=1e-12)
     # and the angles extracted from F R F are exactly the rule's (pitch away from ±90°)
-    assert np.allclose(frames.euler_from_rotation(R_ned), e * [1, -1, -1], atol=1e-9)
+    assert np.allclose(rotations.euler_from_rotation(R_ned), e * [1, -1, -1], atol=1e-9)
     # a body vector maps to the same world vector either way: R_ned (F v) = F (R v)
     assert np.allclose(R_ned @ frames.flu_to_frd(v), frames.nwu_to_ned(R @ v), atol=1e-9)
 
@@ -116,16 +117,16 @@ def test_euler_rule_agrees_with_the_rotation_conversion(e, v):
 @PROPERTY
 @given(unit_quaternions(), vectors)
 def test_quaternion_conversions_agree_with_rotations(q, v):
-    R = frames.rotation_from_quaternion(q)
+    R = rotations.rotation_from_quaternion(q)
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
-    q_back = frames.quaternion_from_rotation(R)
+    q_back = rotations.quaternion_from_rotation(R)
     assert q_back[0] >= 0.0 and same_attitude(q_back, q)  # canonical sign w ≥ 0
     q_ned = frames.quaternion_nwu_to_ned(q)
     assert np.allclose(
-        frames.rotation_from_quaternion(q_ned), frames.rotation_nwu_to_ned(R), atol=1e-12
+        rotations.rotation_from_quaternion(q_ned), frames.rotation_nwu_to_ned(R), atol=1e-12
     )
     assert np.allclose(frames.quaternion_ned_to_nwu(q_ned), q, atol=1e-12)
-    assert same_attitude(frames.quaternion_from_rotation(frames.rotation_nwu_to_ned(R)), q_ned)
+    assert same_attitude(rotations.quaternion_from_rotation(frames.rotation_nwu_to_ned(R)), q_ned)
     # q rotates body vectors into the world: v_w = q ⊗ (0, v) ⊗ q*
     w, x, y, z = q
     qv = np.array([x, y, z])
@@ -141,11 +142,11 @@ def test_hand_computed_attitudes():
     nose = rot_y(0.3) @ [1.0, 0.0, 0.0]
     assert nose[2] < 0
     assert np.allclose(
-        frames.euler_from_rotation(frames.rotation_nwu_to_ned(rot_y(0.3))), [0, -0.3, 0]
+        rotations.euler_from_rotation(frames.rotation_nwu_to_ned(rot_y(0.3))), [0, -0.3, 0]
     )
     # Identity stays identity; the frames' F itself is a half turn about x.
     assert np.array_equal(frames.quaternion_nwu_to_ned([1, 0, 0, 0]), [1, 0, 0, 0])
-    assert np.allclose(frames.quaternion_from_rotation(frames.FLIP), [0, 1, 0, 0])
+    assert np.allclose(rotations.quaternion_from_rotation(frames.FLIP), [0, 1, 0, 0])
     # no "−0.0" from a flip (it would show up in logs)
     assert not np.signbit(frames.nwu_to_ned([0.0, 0.0, 0.0])).any()
 
@@ -153,12 +154,12 @@ def test_hand_computed_attitudes():
 def test_frames_are_vectorized_and_check_shapes():
     rng = np.random.default_rng(7)
     e = rng.uniform(-1.0, 1.0, (5, 4, 3))
-    R = frames.rotation_from_euler(e)
+    R = rotations.rotation_from_euler(e)
     assert R.shape == (5, 4, 3, 3)
-    q = frames.quaternion_from_rotation(R)
+    q = rotations.quaternion_from_rotation(R)
     assert q.shape == (5, 4, 4)
-    assert np.allclose(frames.rotation_from_quaternion(q), R, atol=1e-12)
-    assert np.allclose(frames.euler_from_rotation(R), e, atol=1e-12)
+    assert np.allclose(rotations.rotation_from_quaternion(q), R, atol=1e-12)
+    assert np.allclose(rotations.euler_from_rotation(R), e, atol=1e-12)
     assert frames.nwu_to_ned(rng.normal(size=(7, 3))).shape == (7, 3)
     for bad, fn in (
         ([1.0, 2.0], frames.nwu_to_ned),
@@ -168,7 +169,7 @@ def test_frames_are_vectorized_and_check_shapes():
         with pytest.raises(ValueError, match="expected shape"):
             fn(bad)
     with pytest.raises(ValueError, match="quaternion"):
-        frames.rotation_from_quaternion([0.0, 0.0, 0.0, 0.0])
+        rotations.rotation_from_quaternion([0.0, 0.0, 0.0, 0.0])
 
 
 def test_quaternion_from_rotation_is_stable_near_half_turns():
@@ -176,9 +177,9 @@ def test_quaternion_from_rotation_is_stable_near_half_turns():
         for angle in (math.pi, math.pi - 1e-9):
             k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
             R = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
-            q = frames.quaternion_from_rotation(R)
+            q = rotations.quaternion_from_rotation(R)
             assert abs(np.linalg.norm(q) - 1) < 1e-15
-            assert np.allclose(frames.rotation_from_quaternion(q), R, atol=1e-12)
+            assert np.allclose(rotations.rotation_from_quaternion(q), R, atol=1e-12)
 
 
 # =============================================================================== geodesy

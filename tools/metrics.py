@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit
 
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 from tools.scenario import CELLS, PaperTable
 from tools.trajectory import Reference
@@ -33,7 +34,7 @@ def _tips(q: np.ndarray, packed: np.ndarray) -> np.ndarray:
     out = np.empty((q.shape[0], 3))
     for i in range(q.shape[0]):
         r_ee = rb.link_geometry(q[i, 6], q[i, 7], packed)[6]
-        out[i] = q[i, 0:3] + rb.rotation(q[i, 3], q[i, 4], q[i, 5]) @ r_ee
+        out[i] = q[i, 0:3] + rotation(q[i, 3], q[i, 4], q[i, 5]) @ r_ee
     return out
 
 

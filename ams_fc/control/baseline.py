@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ams_common import rigid_body as rb
+from ams_common.rotations import quat_from_euler, rotation
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
 from ams_fc.topics import AttitudeSetpoint, TrajectorySetpoint, VehicleState, WrenchSetpoint
@@ -223,21 +224,6 @@ def desired_tilt(force_world: np.ndarray, yaw: float) -> tuple[float, float]:
     return math.atan2(-fy, math.hypot(fx, fz)), math.atan2(fx, fz)
 
 
-def _quaternion(euler: np.ndarray) -> np.ndarray:
-    """[w x y z] of R = Rz(ψ) Ry(θ) Rx(φ)."""
-    cf, sf = math.cos(euler[0] / 2), math.sin(euler[0] / 2)
-    ct, st = math.cos(euler[1] / 2), math.sin(euler[1] / 2)
-    cp, sp = math.cos(euler[2] / 2), math.sin(euler[2] / 2)
-    return np.array(
-        [
-            cf * ct * cp + sf * st * sp,
-            sf * ct * cp - cf * st * sp,
-            cf * st * cp + sf * ct * sp,
-            cf * ct * sp - sf * st * cp,
-        ]
-    )
-
-
 def attitude_error(euler: np.ndarray, euler_d: np.ndarray) -> np.ndarray:
     """The rotation from the attitude to the desired one, in B, as 2 sin(angle/2) · axis.
 
@@ -245,7 +231,7 @@ def attitude_error(euler: np.ndarray, euler_d: np.ndarray) -> np.ndarray:
     way round (w ≥ 0): equal to the rotation vector for small errors, monotonic up to 180°,
     and free of the Euler angles' wrap at ±π and of their coupling at large tilt.
     """
-    q, qd = _quaternion(euler), _quaternion(euler_d)
+    q, qd = np.array(quat_from_euler(*euler)), np.array(quat_from_euler(*euler_d))
     w = q[0] * qd[0] + q[1:] @ qd[1:]
     v = q[0] * qd[1:] - qd[0] * q[1:] - rb.cross(q[1:], qd[1:])
     return 2.0 * math.copysign(1.0, w) * v
@@ -298,7 +284,7 @@ class BaselinePositionController:
             force[0:2] *= limit / horizontal
 
         phi_d, theta_d = desired_tilt(force, sp.yaw)
-        R = rb.rotation(*state.euler)
+        R = rotation(*state.euler)
         thrust = max(float(force @ R[:, 2]), 0.0)  # U₁ = f · (R e₃): what the tilt lets act
         return AttitudeSetpoint(
             t_us=state.t_us,

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ams_common.rotations import euler_from_rotation, quat_to_rotation
 from ams_fc.estimation.config import InitialGuess
-from ams_fc.estimation.rotations import euler_from_rotation, quat_to_rotation
 from ams_fc.topics import GpsMeasurement, PoseMeasurement
 
 __all__ = ["ground_alignment", "in_flight_alignment"]

@@ -20,10 +20,10 @@ from collections import defaultdict
 
 import numpy as np
 
+from ams_common.rotations import quat_exp
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.estimation.estimator import Estimator, Measurement
 from ams_fc.estimation.replay import ticks
-from ams_fc.estimation.rotations import quat_exp
 from ams_fc.topics import (
     BaroMeasurement,
     EncoderMeasurement,

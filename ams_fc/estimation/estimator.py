@@ -25,16 +25,16 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ams_common.rotations import (
+    euler_from_rotation,
+    euler_rates,
+    quat_normalize,
+    rotation,
+)
 from ams_fc.estimation.arm import ArmEstimator
 from ams_fc.estimation.config import EstimatorConfig, InitialGuess
 from ams_fc.estimation.gating import Gate
 from ams_fc.estimation.health import HealthMonitor, SensorStats
-from ams_fc.estimation.rotations import (
-    euler_from_rotation,
-    euler_rates,
-    quat_normalize,
-    rotation_from_euler,
-)
 from ams_fc.estimation.vehicle_ekf import VehicleEkf
 from ams_fc.topics import (
     BaroMeasurement,
@@ -205,5 +205,5 @@ class Estimator:
         self, position: np.ndarray, velocity: np.ndarray, euler: np.ndarray
     ) -> dict[str, float]:
         """NEES of position, velocity and attitude against a true state (for testing)."""
-        R_true = rotation_from_euler(*(float(a) for a in euler))
+        R_true = rotation(*(float(a) for a in euler))
         return self.ekf.nees(np.asarray(position), np.asarray(velocity), R_true)

@@ -45,9 +45,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numba import njit
 
-from ams_fc.estimation.config import InitialGuess, VehicleEkfConfig
-from ams_fc.estimation.gating import Gate, gated_update
-from ams_fc.estimation.rotations import (
+from ams_common.rotations import (
     Quaternion,
     quat_exp,
     quat_from_euler,
@@ -57,6 +55,8 @@ from ams_fc.estimation.rotations import (
     rotation_log,
     skew,
 )
+from ams_fc.estimation.config import InitialGuess, VehicleEkfConfig
+from ams_fc.estimation.gating import Gate, gated_update
 
 __all__ = ["ATT", "BA", "BG", "DIM_X", "POS", "VEL", "VehicleEkf"]
 

@@ -19,11 +19,13 @@ from importlib import metadata
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common import geodesy
+from ams_common.rotations import quaternion_from_rotation, rotation_from_euler
 from ams_fc.commander import FlightMode
 from ams_fc.gcs.context import GroundContext, GroundLink, Message, clamp_int
 from ams_fc.gcs.counters import counter_values, named_values
 from ams_fc.topics import VehicleState
-from mavlink_bridge import frames, geodesy
+from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 
@@ -309,7 +311,7 @@ class Telemetry:
         state = self._state()
         if state is None:
             return None
-        q = frames.quaternion_from_rotation(frames.rotation_from_euler(state.euler))
+        q = quaternion_from_rotation(rotation_from_euler(state.euler))
         q_ned = frames.quaternion_nwu_to_ned(q)
         w = frames.flu_to_frd(state.omega_body)
         return mavlink.MAVLink_attitude_quaternion_message(

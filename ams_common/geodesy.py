@@ -16,10 +16,10 @@ and the inverse (``reproject``) with x = north/R, y = east/R, c = √(x² + y²)
 
 The project's world frame is NWU, so y_local = −east.
 
-This is the same math, operation for operation, as ``sim_plant.sensors``
-(``local_to_geodetic``/``geodetic_to_local``), which encodes the plant's GPS; the bridge may
-not import the plant, so it is duplicated deliberately and a test checks that both agree
-(``tests/test_mavlink_bridge.py``). Change one only together with the other.
+One projection serves both sides: the plant's GPS model (``sim_plant.sensors``) encodes
+with it and the flight controller decodes HIL_GPS with it, so it lives in ``ams_common``,
+below both: the sensor models need not import the wire package for it
+(``tests/test_mavlink_bridge.py`` checks the round trip).
 """
 
 from __future__ import annotations
