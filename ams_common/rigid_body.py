@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 
 # Layout of the packed parameter vector. The kernels read it by these indices.
@@ -46,22 +47,6 @@ def pack(params: VehicleParams) -> np.ndarray:
         [p.m_b, *p.I_b, p.m1, p.m2, p.L1, p.L2, p.I1, p.I2, p.I_axial, *p.arm_base, p.g],
         dtype=np.float64,
     )
-
-
-@njit(cache=True)
-def rotation(phi, theta, psi):
-    """R = Rz(ψ) Ry(θ) Rx(φ), body to world (conventions.md)."""
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(psi), np.sin(psi)
-    R = np.array(
-        [
-            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-            [-st, ct * sf, ct * cf],
-        ]
-    )
-    return R
 
 
 @njit(cache=True)
@@ -138,7 +123,7 @@ def add_transpose_product(h, J, v, s):
 
 @njit(cache=True)
 def link_geometry(zeta1, zeta2, c):
-    """Body-frame link directions and COM offsets (conventions.md, "The arm").
+    """Body-frame link directions and COM offsets (docs/conventions.md, "The arm").
 
     Returns d1, d2 (unit link directions), e1, e2 (their derivatives w.r.t. the absolute
     link angles), r1, r2 (COM positions in B) and r_ee (end effector in B).
@@ -318,7 +303,7 @@ def mass_matrix_and_bias(q, qd, c):
 
 @njit(cache=True)
 def check_state(q, qd):
-    """Refuse non-finite states and the Euler singularity θ = ±90° (conventions.md)."""
+    """Refuse non-finite states and the Euler singularity θ = ±90° (docs/conventions.md)."""
     for i in range(8):
         if not np.isfinite(q[i]):
             raise ValueError("q: state must be finite")

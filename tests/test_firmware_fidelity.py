@@ -1,4 +1,4 @@
-"""The `firmware` fidelity's contract (scenarios.md): disturbances the rotors can answer, a
+"""The `firmware` fidelity's contract (docs/conventions.md): disturbances the rotors can answer, a
 heading that survives a torque beyond them, an arm loop quiet at every pose, and outcomes
 told as outcomes."""
 
@@ -50,7 +50,7 @@ def test_the_moment_authority_is_the_hand_computed_quad_x(vehicle):
 
 
 def test_default_vehicle_authority_and_the_scored_ranges():
-    """The figures scenarios.md quotes: 5.20 / 5.20 / 0.471 N m at hover, so ±1.73 N m roll
+    """The figures docs/conventions.md quotes: 5.20 / 5.20 / 0.471 N m at hover, so ±1.73 N m roll
     and pitch in II, ±0.8 N m in I (the paper's, already inside), ±0.157 N m yaw in both."""
     np.testing.assert_allclose(moment_authority(VehicleParams()), [5.2025, 5.2025, 0.47088],
                                rtol=1e-4)  # fmt: skip

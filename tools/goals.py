@@ -1,4 +1,4 @@
-"""What a scored run is held to, and how it ended (scenarios.md, "what a good flight is").
+"""What a scored run is held to, and how it ended (docs/conventions.md, "What a good flight is").
 
 Goals, per RMS cell:
 
@@ -27,7 +27,7 @@ from tools.scenario import CELLS, PaperTable
 
 __all__ = ["FIRMWARE_FLOORS", "Outcome", "goals", "meets"]
 
-#: RMS floors at `firmware` fidelity, m and deg (scenarios.md).
+#: RMS floors at `firmware` fidelity, m and deg (docs/conventions.md).
 FIRMWARE_FLOORS: dict[str, float] = {
     "X": 0.004, "Y": 0.004, "Z": 0.004,
     "Xe": 0.008, "Ye": 0.008, "Ze": 0.008,

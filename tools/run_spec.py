@@ -18,7 +18,7 @@ from tools.scenario import CELLS, Scenario
 __all__ = ["AUTHORITY_FRACTION", "RunSpec", "plant_config", "run_metrics", "scored_disturbance"]
 
 # At `firmware` fidelity each body axis's scored torque range is capped at this fraction of
-# the rotors' moment authority at hover (scenarios.md, "disturbances the rotors can answer"):
+# the rotors' moment authority at hover (docs/conventions.md, "Disturbances the rotors can answer"):
 # the paper's ranges are generalized forces that no quad-X of this size can oppose (±4 N m of
 # yaw against 0.47 N m of yaw authority), and a third leaves the controller the rest to fly.
 AUTHORITY_FRACTION = 1.0 / 3.0
@@ -126,7 +126,7 @@ def run_metrics(
     timing: tuple[float, float],
     extra: dict,
 ) -> dict:
-    """metrics.json: the scenarios.md schema first, then this project's extras.
+    """metrics.json: the docs/conventions.md schema first, then this project's extras.
 
     ``timing`` is (simulated s, wall s). A run that was not flown to the end has no cells
     (null: the errors of a vehicle landing on a failsafe or tumbling measure the failure, not
