@@ -218,3 +218,17 @@ def test_a_short_firmware_flight_flies_and_meets_its_goals(scenario, duration):
             assert c in floor and floor[c] > m["goal"]["rms"][c], (c, m["rms"][c])
             body = m["rms"][c[0]]  # Xe → X, …
             assert m["rms"][c] <= floor[c] + body + 0.002, (c, m["rms"][c], floor[c], body)
+
+
+# --- 6. the margin rule behind the inner loop's gains ---------------------------------------
+def test_the_default_inner_gains_meet_the_margin_rule_only_with_the_lag_compensated():
+    """Phase margin ≥ 30° and gain margin ≥ 8 dB with 3 ms of loop delay on every body axis
+    (tools/loop_margins.py); on the bare 20 ms motor the same gains would not be stable
+    enough (roll: about 5° of phase margin), which is what the lead is for."""
+    from ams_fc.firmware import FirmwareConfig
+    from tools.loop_margins import RULE_DELAY_S, default_margins
+
+    compensated = default_margins(VehicleParams(), FirmwareConfig(), RULE_DELAY_S)
+    assert all(m.meets_rule() for m in compensated.values()), compensated
+    bare = default_margins(VehicleParams(), FirmwareConfig(), RULE_DELAY_S, compensated=False)
+    assert bare["roll"].phase_deg < 10.0 and not bare["roll"].meets_rule()

@@ -63,20 +63,18 @@ _AXIAL = THETA_NAMES.index("I_axial")
 class InnerLoopConfig:
     """Gains per axis [φ θ ψ ζ₁ ζ₂]; adaptation per parameter (THETA_NAMES order)."""
 
-    # Defaults for real rotors (docs/firmware.md, "Gains on real rotors"): with the motor
-    # lag compensated (ams_fc.control.motor_lag) the body axes are a rate loop of
-    # K_D / Î ≈ 125 rad/s (roll, pitch; Î ≈ 0.022 kg m² with the arm) and 60 rad/s (yaw)
-    # under an attitude loop Λ a factor 4 slower. Without actuator dynamics (the `paper`
-    # fidelity) other gains apply: tools/params/paper.toml.
-    # The joints' rate gains are bounded by the arm filter's lag on 12-bit encoders: with
-    # K_D = (0.15, 0.05) a hover with the arm hanging (ζ_d = 0) went into a limit cycle
-    # after ~2 s and then lost the arm (tests/test_closed_loop.py::
-    # test_take_off_from_the_ground_and_hover_with_the_arm_hanging).
+    # Defaults for real rotors (docs/firmware.md, "The adaptive stack on the actuators it
+    # drives"): with the motor lag compensated (ams_fc.control.motor_lag) the body axes meet
+    # the margin rule of tools/loop_margins.py — phase margin ≥ 30°, gain margin ≥ 8 dB
+    # with 3 ms of loop delay: crossovers of 110 (roll, pitch) and 74 rad/s (yaw) — and the
+    # slowly varying disturbance torque is left to d̂, an integral on s (Gamma_d). Without
+    # actuator dynamics (the `paper` fidelity) other gains apply: tools/params/paper.toml.
+    # The joints are damped through the arm's inertia (joint_bandwidth, module doc).
     Lambda: Vec5 = (30.0, 30.0, 15.0, 25.0, 25.0)  # 1/s, Λ_s (eq. (36))
     # rad/s, the limit of sat(Λ α̃): PX4's MC_ROLLRATE_MAX … MC_YAWRATE_MAX (the baseline's
     # values), and the joints' own.
     rate_max: Vec5 = (6.0, 6.0, 3.0, 8.0, 8.0)
-    K_D: Vec5 = (2.8, 2.8, 1.1, 0.1, 0.03)  # N m s, K_D (eq. (39))
+    K_D: Vec5 = (1.8, 1.8, 1.1, 0.1, 0.03)  # N m s, K_D (eq. (39))
     # rad/s, ω_ζ: > 0 replaces K_D's joint entries by ω_ζ M̂_ζζ(ζ) (see the module doc);
     # 0 keeps the paper's diagonal K_D for the joints.
     joint_bandwidth: float = 60.0
@@ -85,7 +83,7 @@ class InnerLoopConfig:
     theta_max_ratio: float = 4.0  # … and the upper side
     axial_inertia_max: float = 1e-4  # kg m², box for I_axial (nominal 0)
     estimate_disturbance: bool = True
-    Gamma_d: Vec5 = (2.0, 2.0, 1.0, 0.5, 0.5)  # adaptation rate of d̂
+    Gamma_d: Vec5 = (10.0, 10.0, 1.0, 0.5, 0.5)  # adaptation rate of d̂
     disturbance_max: Vec5 = (5.0, 5.0, 5.0, 2.0, 2.0)  # N m, |d̂| ≤ d_max
     coupling_feedforward: bool = True
     # e-modification of eq. (40), toward the nominal θ (as in the outer loop, errata 6):
@@ -146,8 +144,10 @@ def _law_step(
     if joint_bandwidth > 0.0:  # K_D's joint block ω_ζ M̂_ζζ(ζ): M_ζζ depends on ζ alone
         q = np.zeros(8)
         q[6:8] = alpha[3:5]
-        M_zz = rb.mass_matrix(q, geometry)[6:8, 6:8]
-        tau[3:5] = tau[3:5] + K_D[3:5] * s[3:5] - joint_bandwidth * (M_zz @ s[3:5])
+        M = rb.mass_matrix(q, geometry)
+        for i in range(3, 5):  # α index i is q index 3 + i
+            damping = M[3 + i, 6] * s[3] + M[3 + i, 7] * s[4]  # (M̂_ζζ s_ζ)_i
+            tau[i] += K_D[i] * s[i] - joint_bandwidth * damping
     if estimate_disturbance:
         tau = tau + d_hat
     if adapt:

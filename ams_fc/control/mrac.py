@@ -68,15 +68,21 @@ Vec6 = tuple[float, float, float, float, float, float]
 
 @dataclass(frozen=True)
 class MracConfig:
-    Q_lqr: Vec6 = (2000.0, 2000.0, 2000.0, 100.0, 100.0, 100.0)  # LQR state weights [p, ṗ]
+    # Defaults for real rotors (docs/firmware.md): the reference model and D̂'s learning rate
+    # together make, about hover, a PID of poles −3.4 ± 6.0j and −1.8 rad/s (the D̂ law adds
+    # an integral and a proportional part, Γ_d P G_n), inside the inner loop's 30 rad/s.
+    Q_lqr: Vec6 = (6000.0, 6000.0, 6000.0, 300.0, 300.0, 300.0)  # LQR state weights [p, ṗ]
     R_lqr: Vec3 = (1.0, 1.0, 1.0)  # LQR input weights (per N²)
     Q_lyap: Vec6 = (10.0, 10.0, 10.0, 1.0, 1.0, 1.0)  # Q of eq. (32)
     Gamma_x: float = 20.0  # Γ_x
     Gamma_r: float = 20.0  # Γ_r
-    Gamma_d: float = 1000.0  # Γ_d
+    Gamma_d: float = 4000.0  # Γ_d
     sigma_x: float = 0.1  # e-modification σ_x
     sigma_r: float = 0.1  # σ_r
-    sigma_D: float = 0.01  # σ_D
+    # σ_D: the leak pulls D̂ toward the *nominal* weight, which is wrong by the mass error;
+    # against the noise's ‖e‖ it holds D̂ off the true weight and the vehicle sags (Z RMS
+    # 9 → 5 mm in scenario II when 0.01 → 0.001). The projection bounds D̂ anyway.
+    sigma_D: float = 0.001
     gain_radius: float = 1.0  # projection: |K̂ − K⁰| ≤ radius · (|K⁰| + gain_floor)
     gain_floor: float = 1.0
     disturbance_max: float = 20.0  # N, |D̂ − m_n g e₃| per axis
