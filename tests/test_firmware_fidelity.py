@@ -232,3 +232,19 @@ def test_the_default_inner_gains_meet_the_margin_rule_only_with_the_lag_compensa
     assert all(m.meets_rule() for m in compensated.values()), compensated
     bare = default_margins(VehicleParams(), FirmwareConfig(), RULE_DELAY_S, compensated=False)
     assert bare["roll"].phase_deg < 10.0 and not bare["roll"].meets_rule()
+
+
+def test_the_comparison_table_marks_the_cells_the_adaptive_stack_wins():
+    from tools.sitl import comparison_table
+
+    scenario = load_scenario("II")
+    config = plant_config(scenario, RunSpec("II", "firmware"))
+    a = run_metrics(RunSpec("II"), scenario, config, _short_log(), Outcome(), (1.0, 1.0), {})
+    a["rms"] = dict.fromkeys(CELLS, 1.0)
+    b = json.loads(json.dumps(a))
+    b["rms"] = dict.fromkeys(CELLS, 2.0)
+    b["rms"]["psi"] = 0.5  # the baseline wins one cell
+    table = comparison_table([(a, b)])
+    assert "II δ-0.2: 10/11" in table
+    psi = next(line for line in table.splitlines() if line.startswith("psi"))
+    assert psi.rstrip().endswith("✗")

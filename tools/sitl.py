@@ -52,7 +52,7 @@ from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, Scenario, load_scenario, scenario_names
 from tools.sitl_mavlink import NetemSpec, run_mavlink
 
-__all__ = ["RunSpec", "main", "run_inproc", "setpoint"]
+__all__ = ["RunSpec", "comparison_table", "main", "run_inproc", "setpoint", "summary_table"]
 
 OFFBOARD_RATE_HZ = 50.0
 PARAM_DIR = Path(__file__).resolve().parent / "params"
@@ -256,10 +256,18 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     p.add_argument("--out", default="out", help="output directory (default ./out)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument(
+        "--baseline",
+        action=argparse.BooleanOptionalAction,
+        help="also fly each firmware run with the PX4-style baseline and print the adaptive "
+        "vs baseline table (default: on for 'all')",
+    )
     args = p.parse_args(argv)
     every = args.scenario == "all"
     args.fidelity = args.fidelity or ("paper,firmware" if every else "firmware")
     args.mass_error = args.mass_error or ("-0.2,0.2" if every else "-0.2")
+    if args.baseline is None:
+        args.baseline = every and args.controller == "adaptive"
     try:
         args.fidelities = [f.strip() for f in args.fidelity.split(",")]
         bad = [f for f in args.fidelities if f not in ("paper", "firmware")]
@@ -324,6 +332,28 @@ def summary_table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def comparison_table(pairs: list[tuple[dict, dict]]) -> str:
+    """Adaptive vs baseline, RMS per cell, run by run (same scenario, δ, seed, fidelity):
+    ✓ where the adaptive stack's cell is the smaller; then how many cells each run wins."""
+    lines = ["adaptive vs PX4-style baseline — RMS (m, deg); ✓ where the adaptive is better"]
+    heads = [f"{a['scenario']} δ{a['mass_error']:+.1f}" for a, _ in pairs]
+    lines.append(f"{'cell':7s} " + " ".join(f"{h:>21s}" for h in heads))
+    for c in CELLS:
+        row = f"{c:7s} "
+        for a, b in pairs:
+            va, vb = a["rms"][c], b["rms"][c]
+            mark = "  " if va is None or vb is None else (" ✓" if va < vb else " ✗")
+            row += f" {cell_text(va, 9)} {cell_text(vb, 9)}{mark}"
+        lines.append(row)
+    wins = []
+    for a, b in pairs:
+        both = [c for c in CELLS if a["rms"][c] is not None and b["rms"][c] is not None]
+        won = sum(a["rms"][c] < b["rms"][c] for c in both)
+        wins.append(f"{a['scenario']} δ{a['mass_error']:+.1f}: {won}/{len(CELLS)}")
+    lines.append("cells won by the adaptive stack: " + ", ".join(wins))
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv)
@@ -335,44 +365,63 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     args = _parse(argv)
     out_root = Path(args.out)
-    failed = 0
-    results = []
-    for name in args.scenarios:
-        for fidelity in args.fidelities:
-            for delta in args.mass_errors:
-                spec = RunSpec(name, fidelity, delta, args.seed, args.controller, args.duration)
-                out = out_root / spec.label
-                out.mkdir(parents=True, exist_ok=True)
-                progress = sys.stderr.isatty()
-                try:
-                    if args.mode == "mavlink" and fidelity == "firmware":
-                        metrics, log = run_mavlink(
-                            spec, out, progress, args.realtime, args.netem,
-                            args.plant_timeout, args.plant_resends,
-                        )  # fmt: skip
-                    else:
-                        metrics, log = run_inproc(spec, progress=progress)
-                except (RuntimeError, ValueError, FloatingPointError) as err:
-                    print(f"ams-sitl: {spec.label}: {err}", file=sys.stderr)
-                    failed += 1
-                    continue
-                (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-                np.savez_compressed(out / "series.npz", series=log.time_series())
-                if not args.no_figures:
-                    write_figures(log.time_series(), log.vehicle, out, spec.label)
-                title = (
-                    f"scenario {name}, {fidelity} fidelity, {metrics['mode']}, {args.controller}, "
-                    f"δ = {delta:+.1f}, seed {args.seed} — "
-                    f"real-time factor {metrics['real_time_factor']:.1f}×"
-                )
-                print(format_table(title, metrics))
-                print(f"  → {out}/metrics.json\n")
-                results.append(metrics)
+    specs = [
+        RunSpec(name, fidelity, delta, args.seed, args.controller, args.duration)
+        for name in args.scenarios
+        for fidelity in args.fidelities
+        for delta in args.mass_errors
+    ]
+    results = [m for m in (_fly(spec, args, out_root) for spec in specs) if m is not None]
+    failed = len(specs) - len(results)
     if len(results) > 1:
         table = summary_table(results)
         print(table)
         (out_root / "summary.txt").write_text(table, encoding="utf-8")
+    if args.baseline:  # the same firmware runs by the PX4-style baseline, side by side
+        pairs = []
+        for adaptive in (m for m in results if m["fidelity"] == "firmware"):
+            spec = RunSpec(adaptive["scenario"], "firmware", adaptive["mass_error"], args.seed,
+                           "baseline", args.duration)  # fmt: skip
+            baseline = _fly(spec, args, out_root)
+            failed += baseline is None
+            if baseline is not None:
+                pairs.append((adaptive, baseline))
+        if pairs:
+            table = comparison_table(pairs)
+            print(table)
+            (out_root / "adaptive_vs_baseline.txt").write_text(table, encoding="utf-8")
     return 1 if failed else 0
+
+
+def _fly(spec: RunSpec, args: argparse.Namespace, out_root: Path) -> dict | None:
+    """One run: flown, written (metrics, series, figures) and its table printed; None (and
+    the reason on stderr) when the run could not be made."""
+    out = out_root / spec.label
+    out.mkdir(parents=True, exist_ok=True)
+    progress = sys.stderr.isatty()
+    try:
+        if args.mode == "mavlink" and spec.fidelity == "firmware":
+            metrics, log = run_mavlink(
+                spec, out, progress, args.realtime, args.netem,
+                args.plant_timeout, args.plant_resends,
+            )  # fmt: skip
+        else:
+            metrics, log = run_inproc(spec, progress=progress)
+    except (RuntimeError, ValueError, FloatingPointError) as err:
+        print(f"ams-sitl: {spec.label}: {err}", file=sys.stderr)
+        return None
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    np.savez_compressed(out / "series.npz", series=log.time_series())
+    if not args.no_figures:
+        write_figures(log.time_series(), log.vehicle, out, spec.label)
+    title = (
+        f"scenario {spec.scenario}, {spec.fidelity} fidelity, {metrics['mode']}, "
+        f"{spec.controller}, δ = {spec.mass_error:+.1f}, seed {spec.seed} — "
+        f"real-time factor {metrics['real_time_factor']:.1f}×"
+    )
+    print(format_table(title, metrics))
+    print(f"  → {out}/metrics.json\n")
+    return metrics
 
 
 if __name__ == "__main__":
