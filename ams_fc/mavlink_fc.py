@@ -3,7 +3,7 @@
     ams-fc [--plant-port 14560] [--gcs HOST:PORT[@LOCAL] ...] [--bind ADDR]
            [--mass-error D] [--vehicle-config FILE] [--param-file FILE]
            [--controller adaptive|baseline] [--home LAT,LON,ALT|first]
-           [--tlog FILE] [--tlog-plant] [--stats FILE]
+           [--tlog FILE] [--tlog-plant] [--ulog FILE] [--stats FILE]
            [--signing-key FILE [--allow-unsigned]] [--rx-rate N]
 
 Links (docs/fc_process.md has the details):
@@ -27,7 +27,8 @@ ground station connects and sees a vehicle that cannot arm yet.
 
 SIGINT and SIGTERM end the process cleanly (exit 0): the .tlog and the stats file are
 flushed and closed. The .tlog (``--tlog``) holds both directions of every ground link,
-and with ``--tlog-plant`` the plant link too; it is flushed at least every 0.5 s.
+and with ``--tlog-plant`` the plant link too; it is flushed at least every 0.5 s. The
+ULog flight log (``--ulog``, docs/ulog.md) is flushed as often.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ from ams_fc.topics import (
     Measurement,
     PoseMeasurement,
 )
+from ams_fc.ulog_writer import FirmwareUlog
 from ams_fc.warmup import warm_up
 from mavlink_bridge import geodesy
 from mavlink_bridge import messages as mm
@@ -138,6 +140,7 @@ class Options:
     home: Home | None = PX4_SITL_HOME  # None: the first GPS fix (and the first baro reading)
     tlog: Path = Path("ams_fc.tlog")
     tlog_plant: bool = False
+    ulog: Path | None = None  # the ULog flight log (docs/ulog.md)
     stats: Path | None = None
     in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
     setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
@@ -269,6 +272,12 @@ def parse_args(argv: list[str] | None = None) -> Options:
     )
     p.add_argument("--tlog-plant", action="store_true", help="log the plant link too")
     p.add_argument(
+        "--ulog",
+        type=Path,
+        metavar="FILE",
+        help="ULog flight log (.ulg, PX4's format: pyulog, Flight Review, PlotJuggler read it)",
+    )
+    p.add_argument(
         "--stats",
         type=Path,
         metavar="FILE",
@@ -328,6 +337,7 @@ def parse_args(argv: list[str] | None = None) -> Options:
         home=a.home,
         tlog=a.tlog,
         tlog_plant=a.tlog_plant,
+        ulog=a.ulog,
         stats=a.stats,
         in_flight=a.in_flight,
         setpoint_log=a.setpoint_log,
@@ -519,6 +529,15 @@ class FcProcess:
                 raise ValueError(
                     f"--setpoint-log {options.setpoint_log}: {err.strerror or err}"
                 ) from None
+        self.ulog: FirmwareUlog | None = None
+        if options.ulog is not None:
+            try:
+                self.ulog = FirmwareUlog(options.ulog, firmware)
+            except OSError as err:
+                self.tlog.close()
+                if self.setpoint_log is not None:
+                    self.setpoint_log.close()
+                raise ValueError(f"--ulog {options.ulog}: {err.strerror or err}") from None
         self._logged_generation = firmware.topics.attitude_setpoint.generation
         self._endpoints: list[UdpEndpoint] = []
         try:
@@ -549,6 +568,8 @@ class FcProcess:
         self.protocol = GroundProtocol(firmware, links, options.home)
         self.protocol.plant_link = self.plant.stats
         self.protocol.plant_rejections = self.input.rejections
+        if self.ulog is not None:
+            self.protocol.on_statustext = self.ulog.statustext
         self.protocol.install()
         self.steps = 0
         self.restarts = 0
@@ -650,6 +671,8 @@ class FcProcess:
                     self.protocol.send_sys_status()
                     self.protocol.send_counters()
                     next_idle = now + 1.0
+                if self.ulog is not None:
+                    self.ulog.maybe_flush()
                 if now >= next_stats:
                     with contextlib.suppress(OSError):  # a full disk must not stop the flight
                         self.write_stats()
@@ -671,6 +694,8 @@ class FcProcess:
         self.tlog.close()
         if self.setpoint_log is not None:
             self.setpoint_log.close()
+        if self.ulog is not None:
+            self.ulog.close()
 
     def _banner(self) -> str:
         links = ", ".join(
@@ -787,6 +812,8 @@ class FcProcess:
             return
         self._advance(now_us, wall_clock=self._wall_clock)
         self.wall_clock_steps += 1
+        if self.ulog is not None:
+            self.ulog.sample()
         self._reply(now_us)
         self.protocol.flush_events()
 
@@ -817,6 +844,8 @@ class FcProcess:
         self.protocol.flush_events()
 
     def _log_setpoint(self) -> None:
+        if self.ulog is not None:
+            self.ulog.sample()
         topic = self.fw.topics.attitude_setpoint
         if self.setpoint_log is None or not topic.updated_since(self._logged_generation):
             return
@@ -829,6 +858,8 @@ class FcProcess:
         self.fw.reset(t_us)
         self._wall_offset_us = math.inf  # the plant's clock may start anew: measure again
         self.protocol.install()
+        if self.ulog is not None:
+            self.ulog.attach()
         self._started = True
         self._seeded = False
         self._applied_generation = self.fw.params.generation

@@ -11,6 +11,7 @@ after publishing (publishers hand over fresh arrays).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
@@ -48,18 +49,22 @@ def _carry_forward(x, x_dot, x_ddot, dt):
 
 class Topic(Generic[M]):
     """Latest-value channel. ``generation`` counts publications, so a reader can tell new
-    data from the value it saw last time (``updated_since``)."""
+    data from the value it saw last time (``updated_since``). ``on_publish``, if set, sees
+    every message (the flight log records each publication, not samples of the latest)."""
 
-    __slots__ = ("generation", "latest", "name")
+    __slots__ = ("generation", "latest", "name", "on_publish")
 
     def __init__(self, name: str) -> None:
         self.name = name
         self.latest: M | None = None
         self.generation = 0
+        self.on_publish: Callable[[M], None] | None = None
 
     def publish(self, message: M) -> None:
         self.latest = message
         self.generation += 1
+        if self.on_publish is not None:
+            self.on_publish(message)
 
     def updated_since(self, generation: int) -> bool:
         return self.generation != generation

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter, deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -113,6 +113,8 @@ class GroundContext:
         self.plant_link = LinkStats()  # the process puts its plant endpoint's stats here
         self.plant_rejections = Rejections()  # and its plant decoder's rejections
         self.output_fault = False  # the process sets it when the outputs were not finite
+        # Sees every STATUSTEXT (text, MAV_SEVERITY): the process logs them (ULog 'L').
+        self.on_statustext: Callable[[str, int], None] | None = None
         self._text_id = 0
         self._warned: dict[str, float] = {}
 
@@ -125,6 +127,8 @@ class GroundContext:
         self, text: str, severity: int, links: Iterable[GroundLink] | None = None
     ) -> None:
         """STATUSTEXT, split into MAVLink 2 chunks (id, chunk_seq) beyond 50 bytes."""
+        if self.on_statustext is not None:
+            self.on_statustext(text, severity)
         chunks = statustext_chunks(text, _STATUSTEXT_LEN)
         text_id = 0
         if len(chunks) > 1:
