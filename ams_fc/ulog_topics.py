@@ -108,7 +108,12 @@ COMMANDER = UlogFormat(
 )
 PLANT_LINK = UlogFormat(
     "ams_plant_link",
-    (_T, ("float", "latency_p50_us", 0), ("float", "latency_p99_us", 0), ("uint32_t", "samples", 0)),
+    (
+        _T,
+        ("float", "latency_p50_us", 0),
+        ("float", "latency_p99_us", 0),
+        ("uint32_t", "samples", 0),
+    ),
 )
 
 #: Every format, in the order of their message ids.

@@ -69,6 +69,7 @@ class FakePlant(threading.Thread):
         self.stop = threading.Event()
         self.inject_nan_sensor = threading.Event()
         self.replies = 0
+        self.last_time_us = 0  # time_usec of the last answer received
         self.mismatched_times = 0
         self.armed_replies = 0
         self.max_control = 0.0
@@ -88,6 +89,7 @@ class FakePlant(threading.Thread):
                 start = time.monotonic() - t * 1e-6  # the FC is not up yet: restart pacing
                 continue
             self.replies += 1
+            self.last_time_us = int(reply.time_usec)
             self.mismatched_times += int(reply.time_usec != t)
             if reply.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
                 self.armed_replies += 1

@@ -15,7 +15,8 @@ Scoring reads the two logs the processes write as they fly: the plant's ground t
 every step (``truth.npy``) and the outer loop's attitude setpoints (``setpoints.npy``, for the
 φ, θ cells) — the same errors as in process, sampled at the same instants. The run
 directory keeps everything: both logs, the FC's telemetry log (``ams_fc.tlog``), its
-ULog flight log (``ams_fc.ulg``, docs/ulog.md), its counters (``fc_stats.json``) and each process's output (``*.log``).
+ULog flight log (``ams_fc.ulg``, docs/ulog.md), its counters (``fc_stats.json``) and each
+process's output (``*.log``).
 
 Network faults (``netem``, docs/network_faults.md): a :mod:`tools.netem` relay process on the
 plant link (the plant sends to the relay, the relay to the FC's plant port) and/or on the
