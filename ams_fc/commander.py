@@ -47,6 +47,7 @@ import numpy as np
 
 from ams_common.typed_config import require_positive
 from ams_fc.failsafe import FailsafeConfig, FailsafeMonitor, Failure
+from ams_fc.params import param
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
 __all__ = ["Answer", "Commander", "CommanderConfig", "FlightMode", "Verdict"]
@@ -106,18 +107,40 @@ def _denied(text: str) -> Answer:
 
 @dataclass(frozen=True)
 class CommanderConfig:
-    offboard_loss_timeout: float = 1.0  # s [COM_OF_LOSS_T]
-    offboard_loss_action: Literal["hold_then_land", "land", "hold"] = "hold_then_land"
-    offboard_min_rate_hz: float = 2.0
-    hold_before_land_s: float = 5.0
-    land_speed: float = 0.5  # m/s [MPC_LAND_SPEED]
-    takeoff_speed: float = 1.0  # m/s [MPC_TKO_SPEED]
-    takeoff_altitude: float = 2.5  # m above the arming point [MIS_TAKEOFF_ALT]
-    landed_speed: float = 0.1  # m/s: slower than this counts as still
-    landed_time_s: float = 1.0
-    contact_gap: float = 0.1  # m, see the module's rules
-    disarm_after_land_s: float = 2.0  # [COM_DISARM_LAND]
-    arm_enabled: bool = True  # False: this vehicle must not arm (bench, HIL set-up)
+    offboard_loss_timeout: float = param(  # [COM_OF_LOSS_T]
+        1.0, "Offboard setpoint loss timeout", "s", min=0.05, max=60.0
+    )
+    offboard_loss_action: Literal["hold_then_land", "land", "hold"] = param(
+        "hold_then_land", "Offboard loss action"
+    )
+    offboard_min_rate_hz: float = param(
+        2.0, "Minimum offboard setpoint rate to enter OFFBOARD", "Hz", min=0.1, max=100.0
+    )
+    hold_before_land_s: float = param(
+        5.0, "Hold time before landing (offboard loss)", "s", min=0.0, max=600.0
+    )
+    land_speed: float = param(  # [MPC_LAND_SPEED]
+        0.5, "Landing descent speed", "m/s", min=0.1, max=3.0
+    )
+    takeoff_speed: float = param(
+        1.0, "Take-off climb speed", "m/s", min=0.1, max=5.0
+    )  # [MPC_TKO_SPEED]
+    takeoff_altitude: float = param(  # above the arming point [MIS_TAKEOFF_ALT]
+        2.5, "Default take-off altitude", "m", min=0.2, max=100.0
+    )
+    landed_speed: float = param(  # slower than this counts as still
+        0.1, "Landed detection speed", "m/s", min=0.01, max=1.0
+    )
+    landed_time_s: float = param(1.0, "Landed detection time", "s", min=0.05, max=10.0)
+    contact_gap: float = param(  # see the module's rules
+        0.1, "Ground contact gap under the landing reference", "m", min=0.01, max=1.0
+    )
+    disarm_after_land_s: float = param(  # [COM_DISARM_LAND]
+        2.0, "Disarm delay after landing (0: at once)", "s", min=0.0, max=60.0
+    )
+    arm_enabled: bool = param(  # False: this vehicle must not arm (bench, HIL set-up)
+        True, "Arming allowed"
+    )
 
     def __post_init__(self) -> None:
         for name in (

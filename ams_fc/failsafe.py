@@ -41,6 +41,7 @@ from typing import Literal
 import numpy as np
 
 from ams_common.typed_config import require_positive
+from ams_fc.params import param
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
 __all__ = ["FailsafeConfig", "FailsafeMonitor", "Failure"]
@@ -54,17 +55,31 @@ ARM_FLAGS = frozenset({"no_encoders", "rejecting:encoders"})
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    sensor_timeout: float = 0.2  # s a sensor flag may persist [FS_SENS_TO]
-    sensor_action: Literal["land", "terminate"] = "land"
-    estimator_timeout: float = 0.5  # s another health flag may persist [FS_EST_TO]
-    estimator_action: Literal["land", "hold", "terminate"] = "land"
-    geofence_radius: float = 0.0  # m, horizontal from the origin; 0 = no fence
-    geofence_altitude: float = 0.0  # m above the origin; 0 = no ceiling
-    geofence_action: Literal["hold", "land"] = "hold"
-    div_pos: float = 3.0  # m from the setpoint that counts as diverged
-    div_tilt_deg: float = 60.0  # tilt that counts as diverged
-    div_time: float = 0.3  # s either may last before the failsafe (PX4 FD_FAIL_R_TTRI)
-    div_action: Literal["land", "terminate"] = "land"
+    sensor_timeout: float = param(  # a sensor flag may persist [FS_SENS_TO]
+        0.2, "Sensor failure persistence before the failsafe", "s", min=0.01, max=10.0
+    )
+    sensor_action: Literal["land", "terminate"] = param("land", "Sensor failure action")
+    estimator_timeout: float = param(  # another health flag may persist [FS_EST_TO]
+        0.5, "Estimator failure persistence before the failsafe", "s", min=0.01, max=10.0
+    )
+    estimator_action: Literal["land", "hold", "terminate"] = param(
+        "land", "Estimator failure action"
+    )
+    geofence_radius: float = param(  # horizontal from the origin; 0 = no fence
+        0.0, "Geofence radius (0: none)", "m", min=0.0, max=10000.0
+    )
+    geofence_altitude: float = param(  # above the origin; 0 = no ceiling
+        0.0, "Geofence ceiling (0: none)", "m", min=0.0, max=10000.0
+    )
+    geofence_action: Literal["hold", "land"] = param("hold", "Geofence breach action")
+    div_pos: float = param(  # from the setpoint that counts as diverged
+        3.0, "Divergence: position error", "m", min=0.1, max=100.0
+    )
+    div_tilt_deg: float = param(60.0, "Divergence: tilt", "deg", min=5.0, max=180.0)
+    div_time: float = param(  # either may last before the failsafe (PX4 FD_FAIL_R_TTRI)
+        0.3, "Divergence persistence before the failsafe", "s", min=0.01, max=10.0
+    )
+    div_action: Literal["land", "terminate"] = param("land", "Divergence action")
 
     def __post_init__(self) -> None:
         for f in fields(self):

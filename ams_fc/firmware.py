@@ -44,7 +44,7 @@ from ams_fc.control.setpoint_shaping import SetpointShaper, ShapingConfig
 from ams_fc.estimation.config import EstimatorConfig, InitialGuess
 from ams_fc.estimation.estimator import Estimator
 from ams_fc.failsafe import FailsafeConfig
-from ams_fc.params import ParameterStore
+from ams_fc.params import ParameterStore, param
 from ams_fc.scheduler import Scheduler
 from ams_fc.topics import (
     ActuatorOutputs,
@@ -61,10 +61,12 @@ __all__ = ["Firmware", "FirmwareConfig", "RatesConfig", "SystemConfig"]
 
 @dataclass(frozen=True)
 class RatesConfig:
-    estimator_hz: float = 250.0
-    commander_hz: float = 100.0
-    outer_hz: float = 100.0
-    inner_hz: float = 500.0
+    estimator_hz: float = param(250.0, "Estimator task rate", "Hz", min=50.0, max=1000.0)
+    commander_hz: float = param(100.0, "Commander task rate", "Hz", min=10.0, max=500.0)
+    outer_hz: float = param(100.0, "Outer (position) loop rate", "Hz", min=20.0, max=500.0)
+    inner_hz: float = param(
+        500.0, "Inner (attitude and arm) loop and mixer rate", "Hz", min=100.0, max=2000.0
+    )
 
     def __post_init__(self) -> None:
         for name in ("estimator_hz", "commander_hz", "outer_hz", "inner_hz"):
@@ -75,10 +77,14 @@ class RatesConfig:
 
 @dataclass(frozen=True)
 class SystemConfig:
-    controller: Literal["adaptive", "baseline"] = "adaptive"
+    controller: Literal["adaptive", "baseline"] = param(
+        "adaptive", "Controller: the paper's adaptive pair or the PX4-like PID baseline"
+    )
     # What the firmware drives: rotor speeds through the mixer, or the paper's U₁…U₄ and
     # joint torques directly (the `paper` fidelity: no mixer, nothing saturates).
-    output: Literal["rotors", "wrench"] = "rotors"
+    output: Literal["rotors", "wrench"] = param(
+        "rotors", "Output: rotor speeds through the mixer, or U1..U4 and joint torques"
+    )
     rates: RatesConfig = field(default_factory=RatesConfig)
 
 
@@ -103,6 +109,12 @@ PARAM_PREFIXES = {
     "system": "SYS", "mrac": "MRAC", "inner": "NAC", "cmd_filter": "CMDF", "baseline": "BL",
     "mixer": "MIX", "estimator": "EKF", "commander": "COM", "shaping": "MPC",
     "failsafe": "FS",
+}  # fmt: skip
+#: Each prefix's group, as ground stations list them (parameters.json ``group``).
+PARAM_GROUPS = {
+    "SYS": "System", "MRAC": "MRAC position loop", "NAC": "Adaptive attitude and arm loop",
+    "CMDF": "Command filter", "BL": "Baseline PID controller", "MIX": "Mixer",
+    "EKF": "Estimator", "COM": "Commander", "MPC": "Setpoint shaping", "FS": "Failsafe",
 }  # fmt: skip
 
 

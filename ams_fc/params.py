@@ -10,19 +10,26 @@ the controller would refuse is refused here, with the reason, and nothing change
 Types follow MAVLink's parameter protocol: ``float`` (REAL32 on the wire), ``int``
 (INT32), booleans as INT32 0/1 and enumerations (e.g. ``MRAC_ATTITUDE``: 0 = exact,
 1 = small_angle) as INT32 indices into their choices.
+
+Metadata (PX4's ``module.yaml``: description, unit, range) lives on the configuration
+fields themselves — declare a field with :func:`param` — so a parameter and its
+documentation cannot drift apart; ``docs/parameters.md`` and ``parameters.json`` are
+generated from it (``python -m tools.gen_params``). :meth:`ParameterStore.set` refuses a
+value outside the declared range, before the dataclass's own validation.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass
 from typing import Any, Literal
 
 from ams_common.typed_config import from_mapping, to_mapping
 
-__all__ = ["MAX_NAME_LENGTH", "ParamSpec", "ParameterStore"]
+__all__ = ["MAX_NAME_LENGTH", "ParamMeta", "ParamSpec", "ParameterStore", "param"]
 
 MAX_NAME_LENGTH = 16
 
@@ -50,12 +57,88 @@ _ABBREV = {
 
 
 @dataclass(frozen=True)
+class ParamMeta:
+    """What PX4 declares of a parameter (``module.yaml``), for one configuration field.
+
+    A vector field's elements share it; ``labels`` name them (``("x", "y", "z")``).
+    ``min``/``max`` bound the valid values (inclusive, None = unbounded): a PARAM_SET
+    outside is refused. They say what is sane to fly, which may be tighter than what the
+    dataclass's ``__post_init__`` accepts (what is well defined).
+    """
+
+    description: str  # short, user-facing (parameters.json ``shortDesc``)
+    unit: str = ""  # SI, as PX4 writes units: "m/s", "rad", "Hz", "s"; "" = none
+    min: float | None = None
+    max: float | None = None
+    long: str = ""  # parameters.json ``longDesc``
+    labels: tuple[str, ...] = ()  # per element of a vector field
+    decimals: int | None = None  # display precision (``decimalPlaces``); None = auto
+
+    def __post_init__(self) -> None:
+        if not self.description:
+            raise ValueError("a parameter needs a description")
+        bounds = [b for b in (self.min, self.max) if b is not None]
+        if not all(math.isfinite(b) for b in bounds):
+            raise ValueError(f"{self.description}: bounds must be finite")
+        if self.min is not None and self.max is not None and self.min > self.max:
+            raise ValueError(f"{self.description}: min {self.min} > max {self.max}")
+
+
+_META_KEY = "param"
+
+
+def param(
+    default: Any = MISSING,
+    description: str = "",
+    unit: str = "",
+    *,
+    min: float | None = None,
+    max: float | None = None,
+    long: str = "",
+    labels: tuple[str, ...] = (),
+    decimals: int | None = None,
+) -> Any:
+    """A configuration field with its parameter metadata (a ``dataclasses.field``)::
+
+    land_speed: float = param(0.5, "Landing descent speed", "m/s", min=0.1, max=3.0)
+    """
+    meta = ParamMeta(description, unit, min, max, long, labels, decimals)
+    return dataclasses.field(default=default, metadata={_META_KEY: meta})
+
+
+def field_meta(f: dataclasses.Field) -> ParamMeta | None:
+    """The metadata :func:`param` attached to a field, if any."""
+    return f.metadata.get(_META_KEY)
+
+
+@dataclass(frozen=True)
 class ParamSpec:
     name: str
     path: tuple[str | int, ...]  # field names (and an index for vectors) in the tree
     default: float | int
     kind: Literal["float", "int", "bool", "enum"]
     choices: tuple[str, ...] = ()  # enum values, index = parameter value
+    meta: ParamMeta | None = None  # None: the field was declared without :func:`param`
+
+    @property
+    def label(self) -> str:
+        """The element's label of a vector parameter (``""`` for a scalar)."""
+        index = self.path[-1]
+        if not isinstance(index, int):
+            return ""
+        labels = self.meta.labels if self.meta is not None else ()
+        return labels[index] if index < len(labels) else str(index)
+
+    def check_range(self, value: float | int) -> None:
+        """``ValueError`` if ``value`` is outside the declared [min, max]."""
+        m = self.meta
+        if m is None or self.kind in ("bool", "enum"):
+            return
+        unit = f" {m.unit}" if m.unit else ""
+        if m.min is not None and value < m.min:
+            raise ValueError(f"{self.name}: {value:g} is below the minimum {m.min:g}{unit}")
+        if m.max is not None and value > m.max:
+            raise ValueError(f"{self.name}: {value:g} is above the maximum {m.max:g}{unit}")
 
 
 def _word(word: str) -> str:
@@ -73,19 +156,21 @@ def _name(prefix: str, path: tuple[str | int, ...]) -> str:
     return "_".join(part for part in parts if part)
 
 
-def _flatten(obj: Any, path: tuple[str | int, ...]) -> Iterator[tuple[tuple, Any, Any]]:
-    """(path, value, type hint) of every leaf of a dataclass tree."""
+def _flatten(
+    obj: Any, path: tuple[str | int, ...]
+) -> Iterator[tuple[tuple, Any, Any, ParamMeta | None]]:
+    """(path, value, type hint, metadata) of every leaf of a dataclass tree."""
     hints = typing.get_type_hints(type(obj))
     for f in dataclasses.fields(obj):
-        value, hint = getattr(obj, f.name), hints[f.name]
+        value, hint, meta = getattr(obj, f.name), hints[f.name], field_meta(f)
         sub = (*path, f.name)
         if dataclasses.is_dataclass(value):
             yield from _flatten(value, sub)
         elif isinstance(value, tuple):
             for i, v in enumerate(value):
-                yield (*sub, i), v, float if isinstance(v, float) else type(v)
+                yield (*sub, i), v, float if isinstance(v, float) else type(v), meta
         else:
-            yield sub, value, hint
+            yield sub, value, hint, meta
 
 
 class ParameterStore:
@@ -96,7 +181,7 @@ class ParameterStore:
         self._type = type(config)
         self._default = config
         self.specs: dict[str, ParamSpec] = {}
-        for path, value, hint in _flatten(config, ()):
+        for path, value, hint, meta in _flatten(config, ()):
             name = _name(prefixes[path[0]], path)
             if len(name) > MAX_NAME_LENGTH:
                 raise ValueError(f"{'.'.join(map(str, path))}: parameter name {name} is too long")
@@ -104,13 +189,13 @@ class ParameterStore:
                 raise ValueError(f"{name}: two fields map to the same parameter name")
             if typing.get_origin(hint) is Literal:
                 choices = tuple(typing.get_args(hint))
-                spec = ParamSpec(name, path, choices.index(value), "enum", choices)
+                spec = ParamSpec(name, path, choices.index(value), "enum", choices, meta)
             elif isinstance(value, bool):
-                spec = ParamSpec(name, path, int(value), "bool")
+                spec = ParamSpec(name, path, int(value), "bool", meta=meta)
             elif isinstance(value, int):
-                spec = ParamSpec(name, path, value, "int")
+                spec = ParamSpec(name, path, value, "int", meta=meta)
             else:
-                spec = ParamSpec(name, path, float(value), "float")
+                spec = ParamSpec(name, path, float(value), "float", meta=meta)
             self.specs[name] = spec
         self._config = config
         self.generation = 0  # bumps on every accepted change
@@ -148,6 +233,7 @@ class ParameterStore:
                 if not 0 <= typed < len(spec.choices):
                     raise ValueError(f"{name}: must be 0..{len(spec.choices) - 1}, got {typed}")
                 typed = spec.choices[typed]
+        spec.check_range(typed)
         tree = to_mapping(self._config)
         node = tree
         for p in spec.path[:-1]:

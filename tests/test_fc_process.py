@@ -662,6 +662,7 @@ def test_param_set_refusals_leave_the_value(inproc: _InProcess) -> None:
         ("EKF_ARM_ENC_BIT", 12.5, mavlink.MAV_PARAM_TYPE_REAL32, "integer"),
         ("SYS_OUTPUT", param_float_from_int32(1), mavlink.MAV_PARAM_TYPE_INT32, "wrench"),
         ("COM_LND_SPD", math.nan, mavlink.MAV_PARAM_TYPE_REAL32, "finite"),
+        ("COM_LND_SPD", 5.0, mavlink.MAV_PARAM_TYPE_REAL32, "above the maximum"),  # range
     ]
     for name, value, ptype, why in cases:
         before = store.get(name)

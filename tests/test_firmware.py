@@ -88,7 +88,7 @@ def test_parameters_round_trip_and_refuse_bad_values(firmware):
     assert p.get("NAC_LAM_0") == p.config.inner.Lambda[0]
     assert p.set("NAC_LAM_0", 11.5) == 11.5 and p.config.inner.Lambda[0] == 11.5
     generation = p.generation
-    with pytest.raises(ValueError, match=r"^NAC_LAM_0: .*must be positive"):
+    with pytest.raises(ValueError, match=r"^NAC_LAM_0: -1 is below the minimum"):  # its range
         p.set("NAC_LAM_0", -1.0)
     assert p.get("NAC_LAM_0") == 11.5 and p.generation == generation  # nothing changed
     with pytest.raises(ValueError, match=r"^NOPE: unknown parameter"):

@@ -35,6 +35,7 @@ import numpy as np
 from ams_common import rigid_body as rb
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
+from ams_fc.params import param
 from ams_fc.topics import AttitudeSetpoint, TrajectorySetpoint, VehicleState, WrenchSetpoint
 
 __all__ = [
@@ -51,6 +52,8 @@ __all__ = [
 
 Vec3 = tuple[float, float, float]
 _E3 = np.array([0.0, 0.0, 1.0])
+_XYZ = ("x", "y", "z")  # the PID's three axes (x y z, or roll pitch yaw in the rate loop)
+_RPY = ("roll", "pitch", "yaw")
 
 # Bandwidth targets behind the default gains, rad/s.
 _W_POS = 2.0 * math.pi * 1.0  # position loop natural frequency, critically damped
@@ -67,12 +70,16 @@ class PidGains:
     measurement (PX4's ``IMU_DGYRO_CUTOFF``), which keeps sensor noise out of the D term.
     """
 
-    p: Vec3
-    i: Vec3
-    d: Vec3
-    i_limit: Vec3
-    out_limit: Vec3
-    d_cutoff_hz: float = 30.0
+    p: Vec3 = param(description="PID proportional gain", unit="1/s", min=0.0, max=1e4, labels=_XYZ)
+    i: Vec3 = param(description="PID integral gain", unit="1/s^2", min=0.0, max=1e4, labels=_XYZ)
+    d: Vec3 = param(description="PID derivative gain", min=0.0, max=100.0, labels=_XYZ)
+    i_limit: Vec3 = param(
+        description="PID integrator limit (output units)", min=0.0, max=1e5, labels=_XYZ
+    )
+    out_limit: Vec3 = param(
+        description="PID output limit (output units)", min=0.01, max=1e5, labels=_XYZ
+    )
+    d_cutoff_hz: float = param(30.0, "PID derivative low-pass cutoff", "Hz", min=1.0, max=500.0)
 
     def __post_init__(self) -> None:
         require_positive(self.p, "p")
@@ -92,7 +99,10 @@ class PositionLoopConfig:
     k_v = 2ω ≈ 12.6 1/s and k_p = ω/2 ≈ 3.1 1/s.
     """
 
-    pos_p: Vec3 = (_W_POS / 2, _W_POS / 2, _W_POS / 2)  # 1/s [MPC_XY_P, MPC_Z_P]
+    pos_p: Vec3 = param(  # 1/s [MPC_XY_P, MPC_Z_P]
+        (_W_POS / 2, _W_POS / 2, _W_POS / 2), "Position loop gain", "1/s", min=0.01, max=50.0,
+        labels=_XYZ,
+    )  # fmt: skip
     velocity: PidGains = field(  # [MPC_XY_VEL_*_ACC, MPC_Z_VEL_*_ACC]
         default_factory=lambda: PidGains(
             p=(2 * _W_POS, 2 * _W_POS, 2 * _W_POS),
@@ -102,12 +112,18 @@ class PositionLoopConfig:
             out_limit=(5.0, 5.0, 5.0),
         )
     )
-    vel_max_xy: float = 5.0  # m/s [MPC_XY_VEL_MAX], on the horizontal norm
-    vel_max_z: float = 3.0  # m/s [MPC_Z_VEL_MAX_UP]
-    tilt_max: float = math.radians(35.0)  # rad [MPC_TILTMAX_AIR]
+    vel_max_xy: float = param(  # m/s [MPC_XY_VEL_MAX], on the horizontal norm
+        5.0, "Maximum horizontal speed", "m/s", min=0.1, max=20.0
+    )
+    vel_max_z: float = param(  # m/s [MPC_Z_VEL_MAX_UP]
+        3.0, "Maximum vertical speed", "m/s", min=0.1, max=10.0
+    )
+    tilt_max: float = param(  # rad [MPC_TILTMAX_AIR]
+        math.radians(35.0), "Maximum tilt", "rad", min=0.05, max=1.5
+    )
     # [MPC_THR_MIN] The vertical force never goes below this fraction of the nominal
     # weight, so that the thrust direction stays defined (and points up).
-    min_lift: float = 0.1
+    min_lift: float = param(0.1, "Minimum lift (fraction of the weight)", min=0.01, max=0.99)
 
     def __post_init__(self) -> None:
         require_positive(self.pos_p, "pos_p")
@@ -121,10 +137,15 @@ class PositionLoopConfig:
 class AttitudeLoopConfig:
     """Inner loop. Rate PID output is an angular acceleration, rad/s²."""
 
-    att_p: Vec3 = (_W_ATT, _W_ATT, _W_ATT / 2)  # 1/s [MC_*_P]; yaw is slower, like PX4's
+    att_p: Vec3 = param(  # 1/s [MC_*_P]; yaw is slower, like PX4's
+        (_W_ATT, _W_ATT, _W_ATT / 2), "Attitude loop gain", "1/s", min=0.1, max=500.0,
+        labels=_RPY,
+    )  # fmt: skip
     # rad/s [MC_*RATE_MAX]. With att_p ≈ 31 1/s the limit binds from an 11° error on; PX4's
     # 3.8 rad/s made the tilt reversal of a 1 m step so slow that it overshot by 26 %.
-    rate_max: Vec3 = (6.0, 6.0, 3.0)
+    rate_max: Vec3 = param(
+        (6.0, 6.0, 3.0), "Maximum body rate", "rad/s", min=0.1, max=30.0, labels=_RPY
+    )
     rate: PidGains = field(  # [MC_*RATE_{P,I,D}]
         default_factory=lambda: PidGains(
             p=(_W_RATE, _W_RATE, _W_RATE / 2),
@@ -146,8 +167,10 @@ class AttitudeLoopConfig:
 class JointLoopConfig:
     """Arm joints: PD on the nominal joint inertia, plus the nominal arm's gravity."""
 
-    natural_frequency_hz: float = 5.0
-    damping_ratio: float = 1.0  # critical
+    natural_frequency_hz: float = param(
+        5.0, "Joint loop natural frequency", "Hz", min=0.1, max=50.0
+    )
+    damping_ratio: float = param(1.0, "Joint loop damping ratio", min=0.1, max=10.0)  # critical
 
     def __post_init__(self) -> None:
         require_positive(self.natural_frequency_hz, "natural_frequency_hz")

@@ -23,14 +23,17 @@ import numpy as np
 from scipy.linalg import expm
 
 from ams_common.typed_config import require_positive
+from ams_fc.params import param
 
 __all__ = ["CommandFilter", "CommandFilterConfig"]
 
 
 @dataclass(frozen=True)
 class CommandFilterConfig:
-    natural_frequency: float = 60.0  # rad/s, ω_n
-    damping: float = 1.0  # ζ
+    natural_frequency: float = param(  # rad/s, ω_n
+        60.0, "Command filter natural frequency omega_n", "rad/s", min=1.0, max=1000.0
+    )
+    damping: float = param(1.0, "Command filter damping ratio", min=0.1, max=10.0)  # ζ
 
     def __post_init__(self) -> None:
         require_positive(self.natural_frequency, "natural_frequency")

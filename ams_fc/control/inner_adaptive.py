@@ -36,10 +36,12 @@ from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
 from ams_fc.control.mrac import e_modification_step
 from ams_fc.control.regressor import N_THETA, THETA_NAMES, regressor, theta_of
+from ams_fc.params import param
 
 __all__ = ["InnerLoopConfig", "InnerLoopOutput", "NonlinearAdaptiveController"]
 
 Vec5 = tuple[float, float, float, float, float]
+_AXES = ("roll", "pitch", "yaw", "joint 1", "joint 2")  # [φ θ ψ ζ₁ ζ₂]
 _AXIAL = THETA_NAMES.index("I_axial")
 
 
@@ -54,19 +56,41 @@ class InnerLoopConfig:
     # K_D = (0.15, 0.05) a hover with the arm hanging (ζ_d = 0) went into a limit cycle
     # after ~2 s and then lost the arm (tests/test_closed_loop.py::
     # test_take_off_from_the_ground_and_hover_with_the_arm_hanging).
-    Lambda: Vec5 = (10.0, 10.0, 6.0, 25.0, 25.0)  # 1/s, Λ_s (eq. (36))
-    K_D: Vec5 = (0.5, 0.5, 0.3, 0.1, 0.03)  # N m s, K_D (eq. (39))
-    Gamma: tuple[float, ...] = (2e-5, 2e-5, 2e-5, 1e-6, 1e-6, 1e-7, 2e-3, 2e-3)  # Γ_θ (eq. (40))
-    theta_min_ratio: float = 0.25  # projection box: [ratio · nominal, …]
-    theta_max_ratio: float = 4.0  # … and the upper side
-    axial_inertia_max: float = 1e-4  # kg m², box for I_axial (nominal 0)
-    estimate_disturbance: bool = True
-    Gamma_d: Vec5 = (2.0, 2.0, 1.0, 0.5, 0.5)  # adaptation rate of d̂
-    disturbance_max: Vec5 = (5.0, 5.0, 5.0, 2.0, 2.0)  # N m, |d̂| ≤ d_max
-    coupling_feedforward: bool = True
+    Lambda: Vec5 = param(  # 1/s, Λ_s (eq. (36))
+        (10.0, 10.0, 6.0, 25.0, 25.0), "Sliding-surface gain Lambda_s (eq. (36))", "1/s",
+        min=0.1, max=200.0, labels=_AXES,
+    )  # fmt: skip
+    K_D: Vec5 = param(  # N m s, K_D (eq. (39))
+        (0.5, 0.5, 0.3, 0.1, 0.03), "Damping gain K_D (eq. (39))", "N m s",
+        min=1e-4, max=50.0, labels=_AXES,
+    )  # fmt: skip
+    Gamma: tuple[float, ...] = param(  # Γ_θ (eq. (40))
+        (2e-5, 2e-5, 2e-5, 1e-6, 1e-6, 1e-7, 2e-3, 2e-3),
+        "Inertia-parameter adaptation rate Gamma_theta (eq. (40))", min=0.0, max=1.0,
+        labels=THETA_NAMES,
+    )  # fmt: skip
+    theta_min_ratio: float = param(  # projection box: [ratio · nominal, …]
+        0.25, "Projection box lower side (fraction of nominal theta)", min=0.01, max=0.99
+    )
+    theta_max_ratio: float = param(  # … and the upper side
+        4.0, "Projection box upper side (multiple of nominal theta)", min=1.01, max=100.0
+    )
+    axial_inertia_max: float = param(  # kg m², box for I_axial (nominal 0)
+        1e-4, "Projection bound of the axial inertia I_axial", "kg m^2", min=0.0, max=1.0
+    )
+    estimate_disturbance: bool = param(True, "Estimate the disturbance torques d_hat")
+    Gamma_d: Vec5 = param(  # adaptation rate of d̂
+        (2.0, 2.0, 1.0, 0.5, 0.5), "Disturbance adaptation rate Gamma_d", min=0.0,
+        max=1e4, labels=_AXES,
+    )  # fmt: skip
+    disturbance_max: Vec5 = param(  # N m, |d̂| ≤ d_max
+        (5.0, 5.0, 5.0, 2.0, 2.0), "Disturbance estimate bound |d_hat|", "N m", min=0.01,
+        max=100.0, labels=_AXES,
+    )  # fmt: skip
+    coupling_feedforward: bool = param(True, "Feed forward the arm-body coupling torques")
     # e-modification of eq. (40), toward the nominal θ (as in the outer loop, errata 6):
     # without it noise and unmodelled torques make θ̂ wander to the walls of its box.
-    sigma: float = 0.5
+    sigma: float = param(0.5, "e-modification of the inertia estimates sigma", min=0.0, max=100.0)
 
     def __post_init__(self) -> None:
         for name in ("Lambda", "K_D", "Gamma_d", "disturbance_max"):

@@ -51,6 +51,7 @@ from numba import njit
 
 from ams_common.typed_config import all_finite, require
 from ams_common.vehicle import VehicleParams, allocation_matrix
+from ams_fc.params import param
 
 __all__ = ["Mixer", "MixerConfig", "MixerResult"]
 
@@ -68,10 +69,13 @@ class MixerConfig:
     # [MC_AIRMODE = 1] Raise the collective above the request when that is what it takes to
     # give the roll/pitch command, down to zero throttle. Off by default: with airmode a
     # landed, armed vehicle fights the ground with full attitude authority.
-    airmode: bool = False
+    airmode: bool = param(False, "Airmode: raise the collective for attitude authority")
     # [MINIMUM_YAW_MARGIN] Fraction of the rotor thrust range (T_max − T_min) by which the
     # collective may be lowered to make room for yaw near full throttle.
-    yaw_thrust_margin: float = 0.15
+    yaw_thrust_margin: float = param(
+        0.15, "Collective reduction allowed for yaw (fraction of the thrust range)",
+        min=0.0, max=1.0,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         require(isinstance(self.airmode, bool), "airmode", f"must be a bool, got {self.airmode!r}")

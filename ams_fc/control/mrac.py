@@ -52,6 +52,7 @@ from numba import njit
 from scipy.linalg import expm, solve_continuous_are, solve_continuous_lyapunov
 
 from ams_common.typed_config import require, require_positive
+from ams_fc.params import param
 
 __all__ = [
     "MracConfig",
@@ -66,23 +67,43 @@ Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 
+_AXES = ("x", "y", "z")
+_STATE_LABELS = ("x", "y", "z", "vx", "vy", "vz")
+
+
 @dataclass(frozen=True)
 class MracConfig:
-    Q_lqr: Vec6 = (2000.0, 2000.0, 2000.0, 100.0, 100.0, 100.0)  # LQR state weights [p, ṗ]
-    R_lqr: Vec3 = (1.0, 1.0, 1.0)  # LQR input weights (per N²)
-    Q_lyap: Vec6 = (10.0, 10.0, 10.0, 1.0, 1.0, 1.0)  # Q of eq. (32)
-    Gamma_x: float = 20.0  # Γ_x
-    Gamma_r: float = 20.0  # Γ_r
-    Gamma_d: float = 1000.0  # Γ_d
-    sigma_x: float = 0.1  # e-modification σ_x
-    sigma_r: float = 0.1  # σ_r
-    sigma_D: float = 0.01  # σ_D
-    gain_radius: float = 1.0  # projection: |K̂ − K⁰| ≤ radius · (|K⁰| + gain_floor)
-    gain_floor: float = 1.0
-    disturbance_max: float = 20.0  # N, |D̂ − m_n g e₃| per axis
-    leak_to: Literal["nominal", "zero"] = "nominal"  # what the e-modification pulls toward
-    attitude: Literal["exact", "small_angle"] = "exact"  # eq. (33) or its exact inversion
-    max_tilt_deg: float = 35.0
+    Q_lqr: Vec6 = param(  # LQR state weights [p, ṗ]
+        (2000.0, 2000.0, 2000.0, 100.0, 100.0, 100.0), "Reference-model LQR state weight",
+        min=1e-3, max=1e6, labels=_STATE_LABELS,
+    )  # fmt: skip
+    R_lqr: Vec3 = param(  # LQR input weights (per N²)
+        (1.0, 1.0, 1.0), "Reference-model LQR input weight", "1/N^2", min=1e-3, max=1e3,
+        labels=_AXES,
+    )  # fmt: skip
+    Q_lyap: Vec6 = param(  # Q of eq. (32)
+        (10.0, 10.0, 10.0, 1.0, 1.0, 1.0), "Lyapunov equation weight Q (eq. (32))",
+        min=1e-3, max=1e4, labels=_STATE_LABELS,
+    )  # fmt: skip
+    Gamma_x: float = param(20.0, "State-gain adaptation rate Gamma_x", min=0.0, max=1e5)
+    Gamma_r: float = param(20.0, "Reference-gain adaptation rate Gamma_r", min=0.0, max=1e5)
+    Gamma_d: float = param(1000.0, "Disturbance adaptation rate Gamma_d", min=0.0, max=1e6)
+    sigma_x: float = param(0.1, "e-modification of the state gains sigma_x", min=0.0, max=10.0)
+    sigma_r: float = param(0.1, "e-modification of the reference gains sigma_r", min=0.0, max=10.0)
+    sigma_D: float = param(0.01, "e-modification of the disturbance sigma_D", min=0.0, max=10.0)
+    # projection: |K̂ − K⁰| ≤ radius · (|K⁰| + gain_floor)
+    gain_radius: float = param(1.0, "Gain projection radius (relative)", min=0.01, max=100.0)
+    gain_floor: float = param(1.0, "Gain projection floor", min=0.0, max=100.0)
+    disturbance_max: float = param(  # N, |D̂ − m_n g e₃| per axis
+        20.0, "Disturbance estimate bound per axis", "N", min=0.1, max=200.0
+    )
+    leak_to: Literal["nominal", "zero"] = param(  # what the e-modification pulls toward
+        "nominal", "e-modification target: the nominal gains or zero"
+    )
+    attitude: Literal["exact", "small_angle"] = param(  # eq. (33) or its exact inversion
+        "exact", "Attitude from the force: exact inversion or small angle (eq. (33))"
+    )
+    max_tilt_deg: float = param(35.0, "Maximum commanded tilt", "deg", min=5.0, max=80.0)
 
     def __post_init__(self) -> None:
         for name in ("Q_lqr", "R_lqr", "Q_lyap"):

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ams_common.typed_config import require_positive
+from ams_fc.params import param
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
 __all__ = ["SetpointShaper", "ShapingConfig"]
@@ -45,12 +46,14 @@ class ShapingConfig:
     tilt, which keeps the hanging arm's swing within a few degrees.
     """
 
-    xy_vel_max: float = 1.0  # m/s, horizontal speed
-    z_vel_max_up: float = 1.0  # m/s, climb
-    z_vel_max_dn: float = 0.5  # m/s, descent
-    acc_hor: float = 1.0  # m/s², horizontal acceleration
-    acc_vert: float = 1.0  # m/s², vertical acceleration
-    vel_tau: float = 0.1  # s, τ of the velocity tracking (the profile's lag is 4τ)
+    xy_vel_max: float = param(1.0, "Shaped step: horizontal speed", "m/s", min=0.05, max=20.0)
+    z_vel_max_up: float = param(1.0, "Shaped step: climb speed", "m/s", min=0.05, max=10.0)
+    z_vel_max_dn: float = param(0.5, "Shaped step: descent speed", "m/s", min=0.05, max=5.0)
+    acc_hor: float = param(1.0, "Shaped step: horizontal acceleration", "m/s^2", min=0.05, max=20.0)
+    acc_vert: float = param(1.0, "Shaped step: vertical acceleration", "m/s^2", min=0.05, max=20.0)
+    vel_tau: float = param(  # τ of the velocity tracking (the profile's lag is 4τ)
+        0.1, "Shaped step: velocity tracking time constant", "s", min=0.01, max=2.0
+    )
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

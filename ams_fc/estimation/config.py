@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass, field
 
 from ams_common.typed_config import require, require_count, require_finite, require_positive
+from ams_fc.params import param
 
 __all__ = [
     "ArmConfig",
@@ -52,12 +53,26 @@ _LAB_IMU_RATE_HZ = 500.0
 class ImuNoiseConfig:
     """IMU noise model of the prediction step (process noise Q)."""
 
-    gyro_noise_density: float = 0.005 / math.sqrt(_LAB_IMU_RATE_HZ)  # rad/s/√Hz
-    accel_noise_density: float = 0.05 / math.sqrt(_LAB_IMU_RATE_HZ)  # m/s²/√Hz
-    gyro_bias_random_walk: float = 1e-4  # rad/s/√s
-    accel_bias_random_walk: float = 1e-3  # m/s²/√s
-    gyro_bias_sigma: float = 1e-3  # rad/s, σ of the turn-on bias per axis (initial P)
-    accel_bias_sigma: float = 0.01  # m/s², likewise
+    gyro_noise_density: float = param(
+        0.005 / math.sqrt(_LAB_IMU_RATE_HZ), "Gyro noise density", "rad/s/sqrt(Hz)",
+        min=1e-6, max=1.0,
+    )  # fmt: skip
+    accel_noise_density: float = param(
+        0.05 / math.sqrt(_LAB_IMU_RATE_HZ), "Accelerometer noise density", "m/s^2/sqrt(Hz)",
+        min=1e-5, max=10.0,
+    )  # fmt: skip
+    gyro_bias_random_walk: float = param(
+        1e-4, "Gyro bias random walk", "rad/s/sqrt(s)", min=0.0, max=1.0
+    )
+    accel_bias_random_walk: float = param(
+        1e-3, "Accelerometer bias random walk", "m/s^2/sqrt(s)", min=0.0, max=10.0
+    )
+    gyro_bias_sigma: float = param(  # σ of the turn-on bias per axis (initial P)
+        1e-3, "Initial gyro bias sigma", "rad/s", min=1e-6, max=1.0
+    )
+    accel_bias_sigma: float = param(
+        0.01, "Initial accelerometer bias sigma", "m/s^2", min=1e-5, max=10.0
+    )
 
     def __post_init__(self) -> None:
         for name in (
@@ -78,10 +93,14 @@ class PoseNoiseConfig:
     say), and gating alone would keep it lost for good.
     """
 
-    position_sigma: float = 0.001  # m
-    attitude_sigma: float = math.radians(0.1)  # rad
+    position_sigma: float = param(0.001, "Motion capture position sigma", "m", min=1e-5, max=10.0)
+    attitude_sigma: float = param(
+        math.radians(0.1), "Motion capture attitude sigma", "rad", min=1e-5, max=1.0
+    )
     # after the health monitor's `rejecting:pose` flag (10 in a row): flagged, then reset
-    reset_after_rejections: int = 20  # 0.2 s at 100 Hz
+    reset_after_rejections: int = param(  # 0.2 s at 100 Hz
+        20, "Consecutive gated poses before a reset to the pose", min=1, max=10000
+    )
 
     def __post_init__(self) -> None:
         require_positive(self.position_sigma, "position_sigma")
@@ -93,9 +112,9 @@ class PoseNoiseConfig:
 class GpsNoiseConfig:
     """GPS fix in the local frame: σ per horizontal axis, vertical, and velocity per axis."""
 
-    horizontal_sigma: float = 0.3  # m
-    vertical_sigma: float = 0.5  # m
-    velocity_sigma: float = 0.1  # m/s
+    horizontal_sigma: float = param(0.3, "GPS horizontal position sigma", "m", min=0.01, max=100.0)
+    vertical_sigma: float = param(0.5, "GPS vertical position sigma", "m", min=0.01, max=100.0)
+    velocity_sigma: float = param(0.1, "GPS velocity sigma", "m/s", min=0.001, max=10.0)
 
     def __post_init__(self) -> None:
         require_positive(self.horizontal_sigma, "horizontal_sigma")
@@ -105,7 +124,7 @@ class GpsNoiseConfig:
 
 @dataclass(frozen=True)
 class BaroNoiseConfig:
-    altitude_sigma: float = 0.1  # m
+    altitude_sigma: float = param(0.1, "Barometric altitude sigma", "m", min=0.001, max=100.0)
 
     def __post_init__(self) -> None:
         require_positive(self.altitude_sigma, "altitude_sigma")
@@ -119,8 +138,11 @@ class MagConfig:
     simulator's. Only its horizontal part defines north, so it must not be vertical.
     """
 
-    field_sigma: float = 0.005  # G
-    field_nwu: tuple[float, float, float] = (0.21, 0.0, -0.42)  # G
+    field_sigma: float = param(0.005, "Magnetometer sigma", "gauss", min=1e-5, max=1.0)
+    field_nwu: tuple[float, float, float] = param(
+        (0.21, 0.0, -0.42), "Earth magnetic field (world NWU)", "gauss", min=-1.0, max=1.0,
+        labels=("north", "west", "up"),
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         require_positive(self.field_sigma, "field_sigma")
@@ -147,7 +169,7 @@ class VehicleEkfConfig:
     gps: GpsNoiseConfig = field(default_factory=GpsNoiseConfig)
     baro: BaroNoiseConfig = field(default_factory=BaroNoiseConfig)
     mag: MagConfig = field(default_factory=MagConfig)
-    gravity: float = 9.81  # m/s², along −z_W
+    gravity: float = param(9.81, "Gravity (along -z world)", "m/s^2", min=9.7, max=9.9)
 
     def __post_init__(self) -> None:
         require_positive(self.gravity, "gravity")
@@ -165,10 +187,18 @@ class ArmConfig:
     far outside the model), and gating alone would keep it lost.
     """
 
-    encoder_bits: int = 12  # counts per turn = 2^bits
-    encoder_sigma: float = math.radians(0.02)  # rad, before quantization
-    accel_density: float = 200.0  # rad²/s³: closed-loop joint accelerations reach 10³ rad/s²
-    reinit_after_rejections: int = 10
+    encoder_bits: int = param(
+        12, "Joint encoder resolution (counts per turn 2^bits)", "bit", min=4, max=24
+    )
+    encoder_sigma: float = param(  # before quantization
+        math.radians(0.02), "Joint encoder noise sigma", "rad", min=0.0, max=0.1
+    )
+    accel_density: float = param(  # closed-loop joint accelerations reach 10³ rad/s²
+        200.0, "Joint acceleration noise density", "rad^2/s^3", min=1e-3, max=1e6
+    )
+    reinit_after_rejections: int = param(
+        10, "Consecutive gated encoder readings before a restart", min=1, max=10000
+    )
 
     def __post_init__(self) -> None:
         require_count(self.encoder_bits, "encoder_bits", 1, 32)
@@ -191,7 +221,9 @@ class ArmConfig:
 class GateConfig:
     """Innovation gate: accept a measurement iff its NIS ≤ χ²_dof⁻¹(probability)."""
 
-    probability: float = 0.999
+    probability: float = param(
+        0.999, "Innovation gate probability (chi-square quantile)", min=0.5, max=0.999999
+    )
 
     def __post_init__(self) -> None:
         require_finite(self.probability, "probability")
@@ -202,13 +234,27 @@ class GateConfig:
 class HealthConfig:
     """When the estimate is reported unhealthy (``VehicleState.flags``)."""
 
-    imu_timeout_s: float = 0.05  # no IMU sample for longer → "no_imu"
-    aiding_timeout_s: float = 0.5  # no accepted pose/GPS update for longer → "no_aiding"
-    encoder_timeout_s: float = 0.05  # no accepted encoder update for longer → "no_encoders"
-    max_consecutive_rejections: int = 10  # that many in a row → "rejecting:<sensor>"
-    position_sigma_max: float = 0.5  # m, largest position σ of a converged estimate
-    attitude_sigma_max: float = 0.05  # rad, largest attitude σ of a converged estimate
-    covariance_sigma_limit: float = 1e3  # any σ (SI units) above → "covariance"
+    imu_timeout_s: float = param(  # no IMU sample for longer → "no_imu"
+        0.05, "IMU timeout (flag no_imu)", "s", min=0.004, max=5.0
+    )
+    aiding_timeout_s: float = param(  # no accepted pose/GPS update for longer → "no_aiding"
+        0.5, "Aiding timeout (flag no_aiding)", "s", min=0.01, max=10.0
+    )
+    encoder_timeout_s: float = param(  # no accepted encoder update → "no_encoders"
+        0.05, "Encoder timeout (flag no_encoders)", "s", min=0.004, max=5.0
+    )
+    max_consecutive_rejections: int = param(  # that many in a row → "rejecting:<sensor>"
+        10, "Consecutive rejections that flag a sensor", min=1, max=10000
+    )
+    position_sigma_max: float = param(  # largest position σ of a converged estimate
+        0.5, "Largest position sigma of a converged estimate", "m", min=0.001, max=100.0
+    )
+    attitude_sigma_max: float = param(  # largest attitude σ of a converged estimate
+        0.05, "Largest attitude sigma of a converged estimate", "rad", min=1e-4, max=1.0
+    )
+    covariance_sigma_limit: float = param(  # any σ (SI units) above → "covariance"
+        1e3, "Largest sigma of any state (flag covariance)", min=1.0, max=1e9
+    )
 
     def __post_init__(self) -> None:
         for name in (
