@@ -70,6 +70,7 @@ from ams_fc.gcs import (
     Rejections,
 )
 from ams_fc.gcs.counters import counter_values
+from ams_fc.link_latency import LatencyLevel, LatencyMonitor
 from ams_fc.topics import (
     BaroMeasurement,
     EncoderMeasurement,
@@ -576,6 +577,9 @@ class FcProcess:
         self.firmware_exceptions = 0
         self.output_faults = 0
         self.wall_clock_steps = 0  # --realtime: firmware runs while the plant was silent
+        # --realtime: the plant link's latency against our clock (docs/network_faults.md)
+        self.latency = LatencyMonitor(firmware.params.config.failsafe.link_latency_max * 1e6)
+        self._latency_sync = False  # the next answer starts a waiting plant's clock
         self._started = False
         self._seeded = False
         self._applied_generation = firmware.params.generation
@@ -674,6 +678,8 @@ class FcProcess:
                 if self.ulog is not None:
                     self.ulog.maybe_flush()
                 if now >= next_stats:
+                    if self.options.realtime:
+                        self._check_latency()
                     with contextlib.suppress(OSError):  # a full disk must not stop the flight
                         self.write_stats()
                     next_stats = now + _STATS_PERIOD_S
@@ -717,6 +723,8 @@ class FcProcess:
             return
         self._last_sensor_wall = time.monotonic()
         self._last_sensor_us = int(msg.time_usec)
+        if self.options.realtime and self._started and self._held_us is None:
+            self.latency.sample(time.monotonic_ns() // 1000, self._last_sensor_us)
         self._step(msg)
 
     def _step(self, msg: mavlink.MAVLink_message) -> None:
@@ -840,6 +848,7 @@ class FcProcess:
         self._held_us = None
         self._wall_offset_us = math.inf  # a realtime plant starts its clock on this answer
         self._log_setpoint()
+        self._latency_sync = True  # the plant was held: its clock starts with this answer
         self._reply(t_us)
         self.protocol.flush_events()
 
@@ -857,6 +866,9 @@ class FcProcess:
         """(Re)build the firmware from its parameters with the clock at ``t_us``."""
         self.fw.reset(t_us)
         self._wall_offset_us = math.inf  # the plant's clock may start anew: measure again
+        self.latency.reset()
+        self.latency.margin_us = self.fw.params.config.failsafe.link_latency_max * 1e6
+        self._latency_sync = True  # a plant that waits for the FC starts with the next answer
         self.protocol.install()
         if self.ulog is not None:
             self.ulog.attach()
@@ -902,6 +914,33 @@ class FcProcess:
                 t_us, np.zeros(4), np.zeros(2), armed=False, **limits
             )
         self.plant.send(reply)
+        if self._latency_sync and self.options.realtime and self._held_us is None:
+            self._latency_sync = False
+            self.latency.sync(time.monotonic_ns() // 1000)
+
+    def _check_latency(self) -> None:
+        """Once a wall second: report the plant link's latency, announce crossing the margin."""
+        report = self.latency.report()
+        if report is None:
+            return
+        p50, p99 = report.p50_us * 1e-3, report.p99_us * 1e-3
+        self.protocol.plant_latency_ms = (p50, p99)
+        if self.ulog is not None:
+            self.ulog.plant_latency(self.fw.scheduler.now_us, report.p50_us, report.p99_us,
+                                    report.samples)  # fmt: skip
+        previous, level = self.latency.evaluate(time.monotonic_ns() // 1000)
+        self.protocol.plant_link_critical = level is LatencyLevel.CRITICAL
+        if level == previous:
+            return
+        margin = self.latency.margin_us * 1e-3
+        # One STATUSTEXT chunk each (≤ 50 characters): a GCS shows them whole.
+        if level is LatencyLevel.OK:
+            text, severity = f"Plant link latency back within {margin:g} ms", "INFO"
+        elif level is LatencyLevel.WARNING:
+            text, severity = f"Plant link latency {p50:.1f} ms > margin {margin:g} ms", "WARNING"
+        else:
+            text, severity = f"Plant link latency {p50:.1f} ms: loops at risk", "CRITICAL"
+        self.protocol.statustext(text, getattr(mavlink, f"MAV_SEVERITY_{severity}"))
 
     # -- counters -------------------------------------------------------------------------------
     def stats(self) -> dict:
@@ -922,6 +961,7 @@ class FcProcess:
                 "rejected": dict(self.input.rejections.counts),
                 "ignored": dict(self.input.ignored),
                 "sensors_seen": sorted(self.input.sensors_seen),
+                "latency": self._latency_stats(),
                 **self.plant.stats.as_dict(),
             },
             "ground": self.protocol.stats(),
@@ -942,6 +982,18 @@ class FcProcess:
                 }
                 for t in fw.scheduler.tasks
             },
+        }
+
+    def _latency_stats(self) -> dict:
+        """The plant link's latency (µs; --realtime only), how it is referenced, the alarm."""
+        report = self.latency.report()
+        return {
+            "p50_us": None if report is None else round(report.p50_us, 1),
+            "p99_us": None if report is None else round(report.p99_us, 1),
+            "samples": 0 if report is None else report.samples,
+            "synchronised": self.latency.synchronised,
+            "margin_us": self.latency.margin_us,
+            "level": self.latency.level.name,
         }
 
     def write_stats(self) -> None:

@@ -46,6 +46,7 @@ _ABBREV = {
     "frequency": "FREQ", "gamma": "GAM", "gyro": "GYR", "health": "HL", "hold": "HLD",
     "horizontal": "H", "hz": "", "inertia": "INER", "inner": "INN", "lambda": "LAM",
     "imu": "", "land": "LND", "landed": "LNDD", "leak": "LEAK", "limit": "L", "loss": "LS",
+    "latency": "LAT",
     "margin": "MRG", "max": "MX", "out": "O", "speed": "SPD", "takeoff": "TKO", "time": "T",
     "natural": "N", "noise": "N", "nwu": "", "offboard": "OF", "outer": "OUT",
     "position": "POS", "radius": "RAD", "random": "R", "rate": "R", "rates": "RATE",

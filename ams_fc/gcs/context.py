@@ -113,6 +113,10 @@ class GroundContext:
         self.plant_link = LinkStats()  # the process puts its plant endpoint's stats here
         self.plant_rejections = Rejections()  # and its plant decoder's rejections
         self.output_fault = False  # the process sets it when the outputs were not finite
+        # The plant link's latency (p50, p99) in ms, None until measured (--realtime), and
+        # whether it has exceeded the delay margin long enough for HEARTBEAT CRITICAL.
+        self.plant_latency_ms: tuple[float, float] | None = None
+        self.plant_link_critical = False
         # Sees every STATUSTEXT (text, MAV_SEVERITY): the process logs them (ULog 'L').
         self.on_statustext: Callable[[str, int], None] | None = None
         self._text_id = 0

@@ -158,7 +158,8 @@ class Telemetry:
         if c.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
-        if c.failsafe is not None:  # PX4: CRITICAL while a failsafe acts
+        # PX4: CRITICAL while a failsafe acts; here also while the plant link is too slow
+        if c.failsafe is not None or self.ctx.plant_link_critical:
             status = mavlink.MAV_STATE_CRITICAL
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR,
@@ -181,8 +182,12 @@ class Telemetry:
 
     def send_counters(self) -> None:
         """The rejection counters as NAMED_VALUE_INT on every link (.counters)."""
-        values = counter_values(self.ctx.counter_sources())
-        for msg in named_values(values, _boot_ms(self.ctx.now_us)):
+        t_ms = _boot_ms(self.ctx.now_us)
+        messages = list(named_values(counter_values(self.ctx.counter_sources()), t_ms))
+        if self.ctx.plant_latency_ms is not None:  # the plant link's latency (docs/mavlink.md)
+            for name, ms in zip(("PLNK_P50", "PLNK_P99"), self.ctx.plant_latency_ms, strict=True):
+                messages.append(mavlink.MAVLink_named_value_float_message(t_ms, name.encode(), ms))
+        for msg in messages:
             for link in self.ctx.links:
                 link.send(msg)
 
