@@ -11,7 +11,8 @@ The origin maps the plant's time axis to the FC's wall clock:
   (re)start, or the answer that ends an in-flight start's hold): a real-time plant that
   waits for the FC (``ams-plant --realtime --wait-for-fc``, as ``ams-sitl`` runs it) starts
   its clock on that answer and sends its next step at once (sim_plant/process.py). The
-  first HIL_SENSOR after it fixes ``origin = w_answer − t_first``, and latency is what the
+  first HIL_SENSOR newer than the answered time (repeats of it were sent before the answer
+  arrived: they are not counted) fixes ``origin = w_answer − t_first``, and latency is what the
   link adds to the loop: the answer's trip plus the sensor's trip plus any lateness of the
   plant — a constant delay included. (A plant that does not wait has started its clock
   earlier: latency is then relative to that first message.)
@@ -68,19 +69,24 @@ class LatencyMonitor:
         """The plant's clock may start anew (a firmware restart): forget the origin."""
         self._origin_us: float | None = None
         self._synced = False
-        self._sync_wall_us: int | None = None
+        self._sync: tuple[int, int] | None = None  # (wall µs, answered time µs) pending
         self._samples.clear()
 
-    def sync(self, wall_us: int) -> None:
-        """The FC's answer that starts a waiting real-time plant's clock left at ``wall_us``."""
+    def sync(self, wall_us: int, answered_us: int) -> None:
+        """The FC's answer for ``answered_us``, which starts a waiting real-time plant's
+        clock, left at ``wall_us``."""
         self.reset()
-        self._sync_wall_us = wall_us
+        self._sync = (wall_us, answered_us)
 
-    def sample(self, wall_us: int, t_us: int) -> float:
-        """A HIL_SENSOR stamped ``t_us`` arrived at ``wall_us``; returns its latency (µs)."""
-        if self._sync_wall_us is not None:  # the first step after the synchronising answer
-            self._origin_us = float(self._sync_wall_us - t_us)
-            self._sync_wall_us = None
+    def sample(self, wall_us: int, t_us: int) -> float | None:
+        """A HIL_SENSOR stamped ``t_us`` arrived at ``wall_us``: its latency (µs), None for a
+        repeat of the synchronising step (sent before our answer arrived)."""
+        if self._sync is not None:
+            sync_wall_us, answered_us = self._sync
+            if t_us <= answered_us:
+                return None
+            self._origin_us = float(sync_wall_us - t_us)  # the first step after the answer
+            self._sync = None
             self._synced = True
         elif not self._synced:
             offset = float(wall_us - t_us)

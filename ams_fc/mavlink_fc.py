@@ -916,7 +916,7 @@ class FcProcess:
         self.plant.send(reply)
         if self._latency_sync and self.options.realtime and self._held_us is None:
             self._latency_sync = False
-            self.latency.sync(time.monotonic_ns() // 1000)
+            self.latency.sync(time.monotonic_ns() // 1000, t_us)
 
     def _check_latency(self) -> None:
         """Once a wall second: report the plant link's latency, announce crossing the margin."""

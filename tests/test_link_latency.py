@@ -34,7 +34,8 @@ def test_synchronised_latency_is_the_round_trip_plus_lateness(rtt, extra) -> Non
     (t = t0 + k dt) arrives at w0 + rtt + (k − 1) dt + extra_k."""
     m = LatencyMonitor(3000.0, window=len(extra))
     w0, t0 = 5_000_000, 200_000
-    m.sync(w0)
+    m.sync(w0, t0)
+    assert m.sample(w0 + 500, t0) is None  # a repeat of the answered step: not a sample
     got = [
         m.sample(round(w0 + rtt + (k - 1) * STEP_US + e), t0 + k * STEP_US)
         for k, e in enumerate(extra, start=1)
@@ -55,7 +56,7 @@ def test_without_sync_latency_is_beyond_the_fastest_message() -> None:
 def test_alarm_warns_then_turns_critical_and_clears() -> None:
     m = LatencyMonitor(3000.0, window=100, critical_after_s=2.0)
     assert m.evaluate(0) == (LatencyLevel.OK, LatencyLevel.OK)  # nothing measured yet
-    m.sync(0)
+    m.sync(0, 0)
     for k in range(1, 101):
         m.sample(k * STEP_US + 10_000, k * STEP_US)  # 11 ms late
     assert m.evaluate(1_000_000) == (LatencyLevel.OK, LatencyLevel.WARNING)
@@ -69,7 +70,7 @@ def test_alarm_warns_then_turns_critical_and_clears() -> None:
 def test_a_few_stalls_do_not_raise_the_alarm() -> None:
     """The median decides: 5 % of messages 40 ms late (a loaded host) is not a slow link."""
     m = LatencyMonitor(3000.0, window=1000)
-    m.sync(0)
+    m.sync(0, 0)
     for k in range(1, 1001):
         m.sample(k * STEP_US + (40_000 if k % 20 == 0 else 500), k * STEP_US)
     report = m.report()
