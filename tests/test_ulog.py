@@ -266,3 +266,24 @@ def test_the_fc_process_log_survives_sigkill_and_pyulog_tools_read_it(tmp_path: 
     assert csv.returncode == 0, csv.stderr
     lines = (tmp_path / "fc_vehicle_attitude_0.csv").read_text().splitlines()
     assert lines[0].startswith("timestamp,q[0]") and len(lines) > 100
+
+
+def test_an_ams_sitl_flight_logs_every_topic_and_the_setpoints_it_scored(tmp_path: Path) -> None:
+    """`ams-sitl --mode mavlink` (lockstep, scenario I, in flight from t = 0): the FC's
+    ULog has every firmware topic, and its attitude setpoints are the ones the FC's own
+    setpoint log (float64, what scoring reads) holds, to float32."""
+    from ams_fc.flight_log import attitude_setpoints
+    from tools.run_spec import RunSpec
+    from tools.sitl_mavlink import run_mavlink
+
+    run_mavlink(RunSpec("I", duration=5.5), tmp_path)  # scored from 5 s on
+    u = ULog(str(tmp_path / "ams_fc.ulg"))
+    names = {d.name for d in u.data_list}
+    assert names == {f.name for f in ut.FORMATS} - {"ams_plant_link"}  # latency: --realtime
+    for d in u.data_list:
+        assert np.all(np.diff(d.data["timestamp"].astype(np.int64)) >= 0), d.name
+    logged = attitude_setpoints(np.load(tmp_path / "setpoints.npy"))
+    att = u.get_dataset("ams_attitude_setpoint").data
+    assert att["timestamp"].tolist() == [sp.t_us for sp in logged]
+    assert att["thrust"].tolist() == [np.float32(sp.thrust) for sp in logged]
+    assert att["euler[0]"].tolist() == [np.float32(sp.euler[0]) for sp in logged]
