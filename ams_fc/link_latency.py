@@ -38,6 +38,9 @@ import numpy as np
 
 __all__ = ["LatencyLevel", "LatencyMonitor", "LatencyReport"]
 
+# MAVLink's MAV_SEVERITY values (the syslog levels) of the announcements.
+_SEVERITY_CRITICAL, _SEVERITY_WARNING, _SEVERITY_INFO = 2, 4, 6
+
 
 class LatencyLevel(enum.IntEnum):
     OK = 0
@@ -105,6 +108,18 @@ class LatencyMonitor:
             return None
         p50, p99 = np.percentile(np.fromiter(self._samples, float), [50.0, 99.0])
         return LatencyReport(float(p50), float(p99), len(self._samples))
+
+    def announcement(self, report: LatencyReport) -> tuple[str, int]:
+        """STATUSTEXT (text, MAV_SEVERITY) for the current level, one chunk (≤ 50 chars)."""
+        margin_ms, p50_ms = self.margin_us * 1e-3, report.p50_us * 1e-3
+        if self.level is LatencyLevel.OK:
+            return f"Plant link latency back within {margin_ms:g} ms", _SEVERITY_INFO
+        if self.level is LatencyLevel.WARNING:
+            return (
+                f"Plant link latency {p50_ms:.1f} ms > margin {margin_ms:g} ms",
+                _SEVERITY_WARNING,
+            )
+        return f"Plant link latency {p50_ms:.1f} ms: loops at risk", _SEVERITY_CRITICAL
 
     def evaluate(self, wall_us: int) -> tuple[LatencyLevel, LatencyLevel]:
         """(previous, new) alarm level from the window's median at ``wall_us``."""

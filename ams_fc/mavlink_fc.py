@@ -930,17 +930,8 @@ class FcProcess:
                                     report.samples)  # fmt: skip
         previous, level = self.latency.evaluate(time.monotonic_ns() // 1000)
         self.protocol.plant_link_critical = level is LatencyLevel.CRITICAL
-        if level == previous:
-            return
-        margin = self.latency.margin_us * 1e-3
-        # One STATUSTEXT chunk each (≤ 50 characters): a GCS shows them whole.
-        if level is LatencyLevel.OK:
-            text, severity = f"Plant link latency back within {margin:g} ms", "INFO"
-        elif level is LatencyLevel.WARNING:
-            text, severity = f"Plant link latency {p50:.1f} ms > margin {margin:g} ms", "WARNING"
-        else:
-            text, severity = f"Plant link latency {p50:.1f} ms: loops at risk", "CRITICAL"
-        self.protocol.statustext(text, getattr(mavlink, f"MAV_SEVERITY_{severity}"))
+        if level != previous:
+            self.protocol.statustext(*self.latency.announcement(report))
 
     # -- counters -------------------------------------------------------------------------------
     def stats(self) -> dict:

@@ -60,11 +60,17 @@ def test_alarm_warns_then_turns_critical_and_clears() -> None:
     for k in range(1, 101):
         m.sample(k * STEP_US + 10_000, k * STEP_US)  # 11 ms late
     assert m.evaluate(1_000_000) == (LatencyLevel.OK, LatencyLevel.WARNING)
+    report = m.report()
+    assert report is not None
+    text, severity = m.announcement(report)
+    assert (text, severity) == ("Plant link latency 11.0 ms > margin 3 ms", 4) and len(text) <= 50
     assert m.evaluate(2_000_000)[1] is LatencyLevel.WARNING
     assert m.evaluate(3_000_000) == (LatencyLevel.WARNING, LatencyLevel.CRITICAL)
+    assert m.announcement(report) == ("Plant link latency 11.0 ms: loops at risk", 2)
     for k in range(101, 201):
         m.sample(k * STEP_US + 1_500, k * STEP_US)  # the window now 2.5 ms: within
     assert m.evaluate(4_000_000) == (LatencyLevel.CRITICAL, LatencyLevel.OK)
+    assert m.announcement(report) == ("Plant link latency back within 3 ms", 6)
 
 
 def test_a_few_stalls_do_not_raise_the_alarm() -> None:

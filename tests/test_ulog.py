@@ -287,3 +287,15 @@ def test_an_ams_sitl_flight_logs_every_topic_and_the_setpoints_it_scored(tmp_pat
     assert att["timestamp"].tolist() == [sp.t_us for sp in logged]
     assert att["thrust"].tolist() == [np.float32(sp.thrust) for sp in logged]
     assert att["euler[0]"].tolist() == [np.float32(sp.euler[0]) for sp in logged]
+
+
+def test_an_unwritable_ulog_path_is_a_one_line_error(tmp_path: Path) -> None:
+    from ams_fc.mavlink_fc import FcProcess, Options, build_firmware
+
+    (port,) = free_udp_ports(1)
+    options = Options(
+        plant_port=port, bind=HOST, ground=(), tlog=tmp_path / "fc.tlog",
+        ulog=tmp_path / "no_such_dir" / "fc.ulg",
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"^--ulog .*fc\.ulg: No such file or directory$"):
+        FcProcess(options, build_firmware(options))
