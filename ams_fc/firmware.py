@@ -86,6 +86,17 @@ class SystemConfig:
         "rotors", "Output: rotor speeds through the mixer, or U1..U4 and joint torques"
     )
     rates: RatesConfig = field(default_factory=RatesConfig)
+    # The adaptive laws' estimates as NAMED_VALUE_FLOAT on the ground links
+    # (ams_fc/gcs/adaptation.py); 0 = off.
+    adaptive_estimates_hz: float = param(
+        5.0, "Rate of the adaptive estimates' NAMED_VALUE_FLOAT stream (0: off)", "Hz",
+        min=0.0, max=50.0,
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        hz = self.adaptive_estimates_hz
+        whole_us = hz == 0.0 or round(1e6 / hz) * hz == 1e6
+        require(whole_us, "adaptive_estimates_hz", "period must be whole µs (or 0: off)")
 
 
 @dataclass(frozen=True)

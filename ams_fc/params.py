@@ -46,7 +46,7 @@ _ABBREV = {
     "frequency": "FREQ", "gamma": "GAM", "gyro": "GYR", "health": "HL", "hold": "HLD",
     "horizontal": "H", "hz": "", "inertia": "INER", "inner": "INN", "lambda": "LAM",
     "imu": "", "land": "LND", "landed": "LNDD", "leak": "LEAK", "limit": "L", "loss": "LS",
-    "latency": "LAT",
+    "latency": "LAT", "adaptive": "ADP", "estimates": "EST",
     "margin": "MRG", "max": "MX", "out": "O", "speed": "SPD", "takeoff": "TKO", "time": "T",
     "natural": "N", "noise": "N", "nwu": "", "offboard": "OF", "outer": "OUT",
     "position": "POS", "radius": "RAD", "random": "R", "rate": "R", "rates": "RATE",

@@ -20,6 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_fc.commander import FlightMode
+from ams_fc.gcs.adaptation import adaptive_estimates
 from ams_fc.gcs.context import GroundContext, GroundLink, Message, clamp_int
 from ams_fc.gcs.counters import counter_values, named_values
 from ams_fc.topics import VehicleState
@@ -130,6 +131,9 @@ class Telemetry:
         """
         self.ctx.fw.scheduler.add("heartbeat", HEARTBEAT_HZ, self._heartbeat_task)
         self.ctx.fw.scheduler.add("telemetry", TELEMETRY_HZ, self._telemetry_task)
+        estimates_hz = self.ctx.fw.params.config.system.adaptive_estimates_hz
+        if estimates_hz > 0:  # the adaptive estimates (ams_fc/gcs/adaptation.py)
+            self.ctx.fw.scheduler.add("estimates", estimates_hz, self._estimates_task)
         for link in self.ctx.links:
             link.next_due_us.clear()  # the clock may have jumped: send everything anew
 
@@ -211,6 +215,16 @@ class Telemetry:
     def _heartbeat_task(self, now_us: int) -> None:
         self.send_heartbeat()
         self.send_counters()
+
+    def _estimates_task(self, now_us: int) -> None:
+        fw = self.ctx.fw
+        t_ms = _boot_ms(now_us)
+        for name, value in adaptive_estimates(
+            fw.position_controller, fw.attitude_controller, fw.vehicle.g
+        ):
+            msg = mavlink.MAVLink_named_value_float_message(t_ms, name.encode(), value)
+            for link in self.ctx.links:
+                link.send(msg)
 
     def _telemetry_task(self, now_us: int) -> None:
         """Send every stream that is due on each link (rates per link, ≤ 50 Hz)."""
