@@ -100,7 +100,12 @@ def _run(tmp_path: Path, fault: LinkFault | None, watch_s: float) -> tuple[dict,
         ground = Ground(sim.ground_ports[0])
         stack.callback(ground.conn.close)
         ground.next("HEARTBEAT", timeout=_START_S)
-        sim.wait_stats(lambda s: s["plant"]["latency"]["samples"] > 0, _START_S)
+        # Read the ground link all along: a socket left unread for half a second overflows
+        # with telemetry and drops what came (a STATUSTEXT among it).
+        deadline = time.monotonic() + _START_S
+        while sim.read_stats()["plant"]["latency"]["samples"] == 0:
+            assert time.monotonic() < deadline, "no latency measured"
+            ground.next("HEARTBEAT", timeout=5.0)
         statuses: list[int] = []
         deadline = time.monotonic() + watch_s
         while time.monotonic() < deadline:
