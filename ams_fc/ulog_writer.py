@@ -153,7 +153,7 @@ def _parameter_values(store: ParameterStore) -> dict[str, int | float]:
 class FirmwareUlog:
     """The firmware's flight log; :meth:`attach` after every firmware (re)build."""
 
-    def __init__(self, path: str | Path, fw: Firmware, **writer_options: float) -> None:
+    def __init__(self, path: str | Path, fw: Firmware) -> None:
         self.fw = fw
         self._params = _parameter_values(fw.params)
         self._param_generation = fw.params.generation
@@ -173,7 +173,6 @@ class FirmwareUlog:
             info=info,
             parameters=self._params,
             start_us=fw.scheduler.now_us,
-            **writer_options,  # type: ignore[arg-type]
         )
         self._commander: tuple | None = None
         self.attach()
