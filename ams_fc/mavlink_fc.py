@@ -3,7 +3,7 @@
     ams-fc [--plant-port 14560] [--gcs HOST:PORT[@LOCAL] ...] [--bind ADDR]
            [--mass-error D] [--vehicle-config FILE] [--param-file FILE]
            [--controller adaptive|baseline] [--home LAT,LON,ALT|first]
-           [--tlog FILE] [--tlog-plant] [--stats FILE]
+           [--tlog FILE] [--tlog-plant] [--ulog FILE] [--stats FILE]
            [--signing-key FILE [--allow-unsigned]] [--rx-rate N]
 
 Links (docs/fc_process.md has the details):
@@ -27,7 +27,8 @@ ground station connects and sees a vehicle that cannot arm yet.
 
 SIGINT and SIGTERM end the process cleanly (exit 0): the .tlog and the stats file are
 flushed and closed. The .tlog (``--tlog``) holds both directions of every ground link,
-and with ``--tlog-plant`` the plant link too; it is flushed at least every 0.5 s.
+and with ``--tlog-plant`` the plant link too; it is flushed at least every 0.5 s. The
+ULog flight log (``--ulog``, docs/ulog.md) is flushed as often.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ from ams_fc.gcs import (
     Rejections,
 )
 from ams_fc.gcs.counters import counter_values
+from ams_fc.link_latency import LatencyLevel, LatencyMonitor
 from ams_fc.topics import (
     BaroMeasurement,
     EncoderMeasurement,
@@ -79,6 +81,7 @@ from ams_fc.topics import (
     Measurement,
     PoseMeasurement,
 )
+from ams_fc.ulog_writer import FirmwareUlog
 from ams_fc.warmup import warm_up
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
@@ -138,6 +141,7 @@ class Options:
     home: Home | None = PX4_SITL_HOME  # None: the first GPS fix (and the first baro reading)
     tlog: Path = Path("ams_fc.tlog")
     tlog_plant: bool = False
+    ulog: Path | None = None  # the ULog flight log (docs/ulog.md)
     stats: Path | None = None
     in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
     setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
@@ -269,6 +273,12 @@ def parse_args(argv: list[str] | None = None) -> Options:
     )
     p.add_argument("--tlog-plant", action="store_true", help="log the plant link too")
     p.add_argument(
+        "--ulog",
+        type=Path,
+        metavar="FILE",
+        help="ULog flight log (.ulg, PX4's format: pyulog, Flight Review, PlotJuggler read it)",
+    )
+    p.add_argument(
         "--stats",
         type=Path,
         metavar="FILE",
@@ -328,6 +338,7 @@ def parse_args(argv: list[str] | None = None) -> Options:
         home=a.home,
         tlog=a.tlog,
         tlog_plant=a.tlog_plant,
+        ulog=a.ulog,
         stats=a.stats,
         in_flight=a.in_flight,
         setpoint_log=a.setpoint_log,
@@ -519,6 +530,15 @@ class FcProcess:
                 raise ValueError(
                     f"--setpoint-log {options.setpoint_log}: {err.strerror or err}"
                 ) from None
+        self.ulog: FirmwareUlog | None = None
+        if options.ulog is not None:
+            try:
+                self.ulog = FirmwareUlog(options.ulog, firmware)
+            except OSError as err:
+                self.tlog.close()
+                if self.setpoint_log is not None:
+                    self.setpoint_log.close()
+                raise ValueError(f"--ulog {options.ulog}: {err.strerror or err}") from None
         self._logged_generation = firmware.topics.attitude_setpoint.generation
         self._endpoints: list[UdpEndpoint] = []
         try:
@@ -549,12 +569,17 @@ class FcProcess:
         self.protocol = GroundProtocol(firmware, links, options.home)
         self.protocol.plant_link = self.plant.stats
         self.protocol.plant_rejections = self.input.rejections
+        if self.ulog is not None:
+            self.protocol.on_statustext = self.ulog.statustext
         self.protocol.install()
         self.steps = 0
         self.restarts = 0
         self.firmware_exceptions = 0
         self.output_faults = 0
         self.wall_clock_steps = 0  # --realtime: firmware runs while the plant was silent
+        # --realtime: the plant link's latency against our clock (docs/network_faults.md)
+        self.latency = LatencyMonitor(firmware.params.config.failsafe.link_latency_max * 1e6)
+        self._latency_sync = False  # the next answer starts a waiting plant's clock
         self._started = False
         self._seeded = False
         self._applied_generation = firmware.params.generation
@@ -650,7 +675,11 @@ class FcProcess:
                     self.protocol.send_sys_status()
                     self.protocol.send_counters()
                     next_idle = now + 1.0
+                if self.ulog is not None:
+                    self.ulog.maybe_flush()
                 if now >= next_stats:
+                    if self.options.realtime:
+                        self._check_latency()
                     with contextlib.suppress(OSError):  # a full disk must not stop the flight
                         self.write_stats()
                     next_stats = now + _STATS_PERIOD_S
@@ -671,6 +700,8 @@ class FcProcess:
         self.tlog.close()
         if self.setpoint_log is not None:
             self.setpoint_log.close()
+        if self.ulog is not None:
+            self.ulog.close()
 
     def _banner(self) -> str:
         links = ", ".join(
@@ -692,6 +723,8 @@ class FcProcess:
             return
         self._last_sensor_wall = time.monotonic()
         self._last_sensor_us = int(msg.time_usec)
+        if self.options.realtime and self._started and self._held_us is None:
+            self.latency.sample(time.monotonic_ns() // 1000, self._last_sensor_us)
         self._step(msg)
 
     def _step(self, msg: mavlink.MAVLink_message) -> None:
@@ -787,6 +820,8 @@ class FcProcess:
             return
         self._advance(now_us, wall_clock=self._wall_clock)
         self.wall_clock_steps += 1
+        if self.ulog is not None:
+            self.ulog.sample()
         self._reply(now_us)
         self.protocol.flush_events()
 
@@ -813,10 +848,13 @@ class FcProcess:
         self._held_us = None
         self._wall_offset_us = math.inf  # a realtime plant starts its clock on this answer
         self._log_setpoint()
+        self._latency_sync = True  # the plant was held: its clock starts with this answer
         self._reply(t_us)
         self.protocol.flush_events()
 
     def _log_setpoint(self) -> None:
+        if self.ulog is not None:
+            self.ulog.sample()
         topic = self.fw.topics.attitude_setpoint
         if self.setpoint_log is None or not topic.updated_since(self._logged_generation):
             return
@@ -828,7 +866,12 @@ class FcProcess:
         """(Re)build the firmware from its parameters with the clock at ``t_us``."""
         self.fw.reset(t_us)
         self._wall_offset_us = math.inf  # the plant's clock may start anew: measure again
+        self.latency.reset()
+        self.latency.margin_us = self.fw.params.config.failsafe.link_latency_max * 1e6
+        self._latency_sync = True  # a plant that waits for the FC starts with the next answer
         self.protocol.install()
+        if self.ulog is not None:
+            self.ulog.attach()
         self._started = True
         self._seeded = False
         self._applied_generation = self.fw.params.generation
@@ -871,6 +914,24 @@ class FcProcess:
                 t_us, np.zeros(4), np.zeros(2), armed=False, **limits
             )
         self.plant.send(reply)
+        if self._latency_sync and self.options.realtime and self._held_us is None:
+            self._latency_sync = False
+            self.latency.sync(time.monotonic_ns() // 1000, t_us)
+
+    def _check_latency(self) -> None:
+        """Once a wall second: report the plant link's latency, announce crossing the margin."""
+        report = self.latency.report()
+        if report is None:
+            return
+        p50, p99 = report.p50_us * 1e-3, report.p99_us * 1e-3
+        self.protocol.plant_latency_ms = (p50, p99)
+        if self.ulog is not None:
+            self.ulog.plant_latency(self.fw.scheduler.now_us, report.p50_us, report.p99_us,
+                                    report.samples)  # fmt: skip
+        previous, level = self.latency.evaluate(time.monotonic_ns() // 1000)
+        self.protocol.plant_link_critical = level is LatencyLevel.CRITICAL
+        if level != previous:
+            self.protocol.statustext(*self.latency.announcement(report))
 
     # -- counters -------------------------------------------------------------------------------
     def stats(self) -> dict:
@@ -891,6 +952,7 @@ class FcProcess:
                 "rejected": dict(self.input.rejections.counts),
                 "ignored": dict(self.input.ignored),
                 "sensors_seen": sorted(self.input.sensors_seen),
+                "latency": self._latency_stats(),
                 **self.plant.stats.as_dict(),
             },
             "ground": self.protocol.stats(),
@@ -911,6 +973,18 @@ class FcProcess:
                 }
                 for t in fw.scheduler.tasks
             },
+        }
+
+    def _latency_stats(self) -> dict:
+        """The plant link's latency (µs; --realtime only), how it is referenced, the alarm."""
+        report = self.latency.report()
+        return {
+            "p50_us": None if report is None else round(report.p50_us, 1),
+            "p99_us": None if report is None else round(report.p99_us, 1),
+            "samples": 0 if report is None else report.samples,
+            "synchronised": self.latency.synchronised,
+            "margin_us": self.latency.margin_us,
+            "level": self.latency.level.name,
         }
 
     def write_stats(self) -> None:

@@ -69,6 +69,7 @@ class FakePlant(threading.Thread):
         self.stop = threading.Event()
         self.inject_nan_sensor = threading.Event()
         self.replies = 0
+        self.last_time_us = 0  # time_usec of the last answer received
         self.mismatched_times = 0
         self.armed_replies = 0
         self.max_control = 0.0
@@ -88,6 +89,7 @@ class FakePlant(threading.Thread):
                 start = time.monotonic() - t * 1e-6  # the FC is not up yet: restart pacing
                 continue
             self.replies += 1
+            self.last_time_us = int(reply.time_usec)
             self.mismatched_times += int(reply.time_usec != t)
             if reply.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
                 self.armed_replies += 1
@@ -660,6 +662,7 @@ def test_param_set_refusals_leave_the_value(inproc: _InProcess) -> None:
         ("EKF_ARM_ENC_BIT", 12.5, mavlink.MAV_PARAM_TYPE_REAL32, "integer"),
         ("SYS_OUTPUT", param_float_from_int32(1), mavlink.MAV_PARAM_TYPE_INT32, "wrench"),
         ("COM_LND_SPD", math.nan, mavlink.MAV_PARAM_TYPE_REAL32, "finite"),
+        ("COM_LND_SPD", 5.0, mavlink.MAV_PARAM_TYPE_REAL32, "above the maximum"),  # range
     ]
     for name, value, ptype, why in cases:
         before = store.get(name)

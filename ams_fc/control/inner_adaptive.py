@@ -52,10 +52,12 @@ from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
 from ams_fc.control.mrac import e_modification_step
 from ams_fc.control.regressor import N_THETA, THETA_NAMES, regressor, theta_of
+from ams_fc.params import param
 
 __all__ = ["InnerLoopConfig", "InnerLoopOutput", "NonlinearAdaptiveController"]
 
 Vec5 = tuple[float, float, float, float, float]
+_AXES = ("roll", "pitch", "yaw", "joint 1", "joint 2")  # [φ θ ψ ζ₁ ζ₂]
 _AXIAL = THETA_NAMES.index("I_axial")
 
 
@@ -70,25 +72,56 @@ class InnerLoopConfig:
     # slowly varying disturbance torque is left to d̂, an integral on s (Gamma_d). Without
     # actuator dynamics (the `paper` fidelity) other gains apply: tools/params/paper.toml.
     # The joints are damped through the arm's inertia (joint_bandwidth, module doc).
-    Lambda: Vec5 = (30.0, 30.0, 15.0, 25.0, 25.0)  # 1/s, Λ_s (eq. (36))
-    # rad/s, the limit of sat(Λ α̃): PX4's MC_ROLLRATE_MAX … MC_YAWRATE_MAX (the baseline's
-    # values), and the joints' own.
-    rate_max: Vec5 = (6.0, 6.0, 3.0, 8.0, 8.0)
-    K_D: Vec5 = (1.8, 1.8, 1.1, 0.1, 0.03)  # N m s, K_D (eq. (39))
-    # rad/s, ω_ζ: > 0 replaces K_D's joint entries by ω_ζ M̂_ζζ(ζ) (see the module doc);
-    # 0 keeps the paper's diagonal K_D for the joints.
-    joint_bandwidth: float = 60.0
-    Gamma: tuple[float, ...] = (2e-5, 2e-5, 2e-5, 1e-6, 1e-6, 1e-7, 2e-3, 2e-3)  # Γ_θ (eq. (40))
-    theta_min_ratio: float = 0.25  # projection box: [ratio · nominal, …]
-    theta_max_ratio: float = 4.0  # … and the upper side
-    axial_inertia_max: float = 1e-4  # kg m², box for I_axial (nominal 0)
-    estimate_disturbance: bool = True
-    Gamma_d: Vec5 = (10.0, 10.0, 1.0, 0.5, 0.5)  # adaptation rate of d̂
-    disturbance_max: Vec5 = (5.0, 5.0, 5.0, 2.0, 2.0)  # N m, |d̂| ≤ d_max
-    coupling_feedforward: bool = True
+    Lambda: Vec5 = param(  # 1/s, Λ_s (eq. (36))
+        (30.0, 30.0, 15.0, 25.0, 25.0), "Sliding-surface gain Lambda_s (eq. (36))", "1/s",
+        min=0.1, max=200.0, labels=_AXES,
+    )  # fmt: skip
+    # the limit of sat(Λ α̃): PX4's MC_ROLLRATE_MAX … MC_YAWRATE_MAX (the baseline's values),
+    # and the joints' own
+    rate_max: Vec5 = param(
+        (6.0, 6.0, 3.0, 8.0, 8.0), "Reference-velocity feedback limit (sat of Lambda_s error)",
+        "rad/s", min=0.1, max=50.0, labels=_AXES,
+    )  # fmt: skip
+    K_D: Vec5 = param(  # N m s, K_D (eq. (39))
+        (1.8, 1.8, 1.1, 0.1, 0.03), "Damping gain K_D (eq. (39))", "N m s",
+        min=1e-4, max=50.0, labels=_AXES,
+    )  # fmt: skip
+    # ω_ζ: > 0 replaces K_D's joint entries by ω_ζ M̂_ζζ(ζ) (see the module doc); 0 keeps the
+    # paper's diagonal K_D for the joints
+    joint_bandwidth: float = param(
+        60.0,
+        "Joint damping bandwidth (K_D joint block = bandwidth x arm inertia; 0: diagonal)",
+        "rad/s",
+        min=0.0,
+        max=500.0,
+    )
+    Gamma: tuple[float, ...] = param(  # Γ_θ (eq. (40))
+        (2e-5, 2e-5, 2e-5, 1e-6, 1e-6, 1e-7, 2e-3, 2e-3),
+        "Inertia-parameter adaptation rate Gamma_theta (eq. (40))", min=0.0, max=1.0,
+        labels=THETA_NAMES,
+    )  # fmt: skip
+    theta_min_ratio: float = param(  # projection box: [ratio · nominal, …]
+        0.25, "Projection box lower side (fraction of nominal theta)", min=0.01, max=0.99
+    )
+    theta_max_ratio: float = param(  # … and the upper side
+        4.0, "Projection box upper side (multiple of nominal theta)", min=1.01, max=100.0
+    )
+    axial_inertia_max: float = param(  # kg m², box for I_axial (nominal 0)
+        1e-4, "Projection bound of the axial inertia I_axial", "kg m^2", min=0.0, max=1.0
+    )
+    estimate_disturbance: bool = param(True, "Estimate the disturbance torques d_hat")
+    Gamma_d: Vec5 = param(  # adaptation rate of d̂
+        (10.0, 10.0, 1.0, 0.5, 0.5), "Disturbance adaptation rate Gamma_d", min=0.0,
+        max=1e4, labels=_AXES,
+    )  # fmt: skip
+    disturbance_max: Vec5 = param(  # N m, |d̂| ≤ d_max
+        (5.0, 5.0, 5.0, 2.0, 2.0), "Disturbance estimate bound |d_hat|", "N m", min=0.01,
+        max=100.0, labels=_AXES,
+    )  # fmt: skip
+    coupling_feedforward: bool = param(True, "Feed forward the arm-body coupling torques")
     # e-modification of eq. (40), toward the nominal θ (as in the outer loop, errata 6):
     # without it noise and unmodelled torques make θ̂ wander to the walls of its box.
-    sigma: float = 0.5
+    sigma: float = param(0.5, "e-modification of the inertia estimates sigma", min=0.0, max=100.0)
 
     def __post_init__(self) -> None:
         for name in ("Lambda", "rate_max", "K_D", "Gamma_d", "disturbance_max"):

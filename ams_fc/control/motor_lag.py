@@ -38,17 +38,20 @@ import numpy as np
 
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import RotorParams
+from ams_fc.params import param
 
 __all__ = ["MotorLagCompensator", "MotorLagConfig"]
 
 
 @dataclass(frozen=True)
 class MotorLagConfig:
-    enabled: bool = True
-    # s, τ_f: the compensated rotor's time constant. 5 ms leaves a lead gain τ_m/τ_f = 4 on
-    # the nominal 20 ms motor, and puts the remaining pole at 200 rad/s, well above the
+    enabled: bool = param(True, "Compensate the motors' first-order lag (a lead per rotor)")
+    # τ_f: the compensated rotor's time constant. 5 ms leaves a lead gain τ_m/τ_f = 4 on the
+    # nominal 20 ms motor, and puts the remaining pole at 200 rad/s, well above the
     # attitude loop's crossover.
-    time_constant: float = 0.005
+    time_constant: float = param(
+        0.005, "Time constant of the compensated rotors (tau_f)", "s", min=0.001, max=0.1
+    )
 
     def __post_init__(self) -> None:
         require(isinstance(self.enabled, bool), "enabled", f"must be a bool, got {self.enabled!r}")

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ams_common import geodesy
 from ams_common.rotations import quaternion_from_rotation, rotation_from_euler
 from ams_fc.commander import FlightMode
+from ams_fc.gcs.adaptation import adaptive_estimates
 from ams_fc.gcs.context import GroundContext, GroundLink, Message, clamp_int
 from ams_fc.gcs.counters import counter_values, named_values
 from ams_fc.topics import VehicleState
@@ -132,6 +133,9 @@ class Telemetry:
         """
         self.ctx.fw.scheduler.add("heartbeat", HEARTBEAT_HZ, self._heartbeat_task)
         self.ctx.fw.scheduler.add("telemetry", TELEMETRY_HZ, self._telemetry_task)
+        estimates_hz = self.ctx.fw.params.config.system.adaptive_estimates_hz
+        if estimates_hz > 0:  # the adaptive estimates (ams_fc/gcs/adaptation.py)
+            self.ctx.fw.scheduler.add("estimates", estimates_hz, self._estimates_task)
         for link in self.ctx.links:
             link.next_due_us.clear()  # the clock may have jumped: send everything anew
 
@@ -160,7 +164,8 @@ class Telemetry:
         if c.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
-        if c.failsafe is not None:  # PX4: CRITICAL while a failsafe acts
+        # PX4: CRITICAL while a failsafe acts; here also while the plant link is too slow
+        if c.failsafe is not None or self.ctx.plant_link_critical:
             status = mavlink.MAV_STATE_CRITICAL
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR,
@@ -183,8 +188,12 @@ class Telemetry:
 
     def send_counters(self) -> None:
         """The rejection counters as NAMED_VALUE_INT on every link (.counters)."""
-        values = counter_values(self.ctx.counter_sources())
-        for msg in named_values(values, _boot_ms(self.ctx.now_us)):
+        t_ms = _boot_ms(self.ctx.now_us)
+        messages = list(named_values(counter_values(self.ctx.counter_sources()), t_ms))
+        if self.ctx.plant_latency_ms is not None:  # the plant link's latency (docs/mavlink.md)
+            for name, ms in zip(("PLNK_P50", "PLNK_P99"), self.ctx.plant_latency_ms, strict=True):
+                messages.append(mavlink.MAVLink_named_value_float_message(t_ms, name.encode(), ms))
+        for msg in messages:
             for link in self.ctx.links:
                 link.send(msg)
 
@@ -208,6 +217,16 @@ class Telemetry:
     def _heartbeat_task(self, now_us: int) -> None:
         self.send_heartbeat()
         self.send_counters()
+
+    def _estimates_task(self, now_us: int) -> None:
+        fw = self.ctx.fw
+        t_ms = _boot_ms(now_us)
+        for name, value in adaptive_estimates(
+            fw.position_controller, fw.attitude_controller, fw.vehicle.g
+        ):
+            msg = mavlink.MAVLink_named_value_float_message(t_ms, name.encode(), value)
+            for link in self.ctx.links:
+                link.send(msg)
 
     def _telemetry_task(self, now_us: int) -> None:
         """Send every stream that is due on each link (rates per link, ≤ 50 Hz)."""
