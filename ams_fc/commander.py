@@ -15,10 +15,18 @@ read them as they read PX4's: POSCTL (3) holds position, OFFBOARD (6) flies the 
 setpoint stream, AUTO (4) with sub-modes TAKEOFF (2), LOITER (3) and LAND (6).
 
 Rules (PX4's, with PX4's parameter names in brackets):
-- OFFBOARD is entered only while setpoints already stream at ≥ ``offboard_min_rate_hz``
-  (PX4 requires the stream before the switch). If the stream stops for
-  ``offboard_loss_timeout`` [COM_OF_LOSS_T] the failsafe action [COM_OBL_RC_ACT] runs:
-  hold (loiter) for ``hold_before_land_s``, then land.
+- OFFBOARD is available while the last offboard setpoint is younger than
+  ``offboard_loss_timeout`` [COM_OF_LOSS_T] and the estimate it needs is valid (PX4's
+  ``offboardCheck.cpp``): one recent setpoint is enough, as MAVSDK sends one, switches and
+  streams only then. If the stream stops for ``offboard_loss_timeout`` the failsafe action
+  [COM_OBL_RC_ACT] runs: hold (loiter) for ``hold_before_land_s``, then land.
+- Take-off handling (PX4's ``mc_pos_control/Takeoff``): armed, the vehicle spools up for
+  ``spoolup_time`` [MPC_SPOOLUP_TIME], then is ready for take-off and stays on the ground
+  (:attr:`Commander.idle`: the firmware then commands idle thrust, level) until a take-off
+  is wanted — AUTO_TAKEOFF, or a setpoint ``takeoff_climb`` above the vehicle or climbing
+  faster than ``takeoff_climb_rate`` (PX4's ``FlightTask::_checkTakeoff``). Landed again,
+  it is ready for take-off again. A start in the air skips all this (PX4's COM_THROW_EN
+  case): :meth:`Commander.arm` with ``in_air``.
 - Arming needs the pre-arm checks to pass unless forced: a healthy estimate (converged,
   every sensor fresh — the health flags name what is not) and the firmware's checks
   (``preflight``); and ``arm_enabled``: a vehicle configured not to arm is never armed.
@@ -33,7 +41,7 @@ Rules (PX4's, with PX4's parameter names in brackets):
   controllers to level and stop pushing sideways (the thrust direction means nothing once
   the feet carry the weight). Once landed (slow and still for ``landed_time_s``) the
   vehicle disarms after ``disarm_after_land_s`` [COM_DISARM_LAND]. "Landed" ends when
-  the armed vehicle is in TAKEOFF or OFFBOARD, or moves faster than 3 × ``landed_speed``.
+  the take-off starts, or when the armed vehicle moves faster than 3 × ``landed_speed``.
 """
 
 from __future__ import annotations
@@ -49,7 +57,7 @@ from ams_common.typed_config import require_positive
 from ams_fc.failsafe import FailsafeConfig, FailsafeMonitor, Failure
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
-__all__ = ["Answer", "Commander", "CommanderConfig", "FlightMode", "Verdict"]
+__all__ = ["Answer", "Commander", "CommanderConfig", "FlightMode", "TakeoffState", "Verdict"]
 
 
 class FlightMode(Enum):
@@ -72,6 +80,17 @@ class FlightMode(Enum):
             if mode.value == (main, sub) or (mode.value[0] == main and main in (3, 6)):
                 return mode
         return None
+
+
+class TakeoffState(Enum):
+    """PX4's ``TakeoffState`` (mc_pos_control/Takeoff), in its order. PX4's ``rampup`` (the
+    upward velocity limit raised over MPC_TKO_RAMP_T) has no state here: the climb is
+    already limited, by AUTO_TAKEOFF's ``takeoff_speed`` and the setpoint shaper."""
+
+    DISARMED = 0
+    SPOOLUP = 1  # armed, the rotors spin up for ``spoolup_time``: idle thrust
+    READY_FOR_TAKEOFF = 2  # on the ground at idle thrust until a take-off is wanted
+    FLIGHT = 3
 
 
 class Verdict(Enum):
@@ -108,11 +127,15 @@ def _denied(text: str) -> Answer:
 class CommanderConfig:
     offboard_loss_timeout: float = 1.0  # s [COM_OF_LOSS_T]
     offboard_loss_action: Literal["hold_then_land", "land", "hold"] = "hold_then_land"
-    offboard_min_rate_hz: float = 2.0
     hold_before_land_s: float = 5.0
     land_speed: float = 0.5  # m/s [MPC_LAND_SPEED]
     takeoff_speed: float = 1.0  # m/s [MPC_TKO_SPEED]
     takeoff_altitude: float = 2.5  # m above the arming point [MIS_TAKEOFF_ALT]
+    spoolup_time: float = 1.0  # s of idle thrust after arming [MPC_SPOOLUP_TIME]
+    # A setpoint this far above the vehicle (m), or climbing this fast (m/s), asks for the
+    # take-off (PX4's FlightTask::_checkTakeoff: 0.2 m, 0.3 m/s); less is noise on the ground.
+    takeoff_climb: float = 0.2
+    takeoff_climb_rate: float = 0.3
     landed_speed: float = 0.1  # m/s: slower than this counts as still
     landed_time_s: float = 1.0
     contact_gap: float = 0.1  # m, see the module's rules
@@ -122,7 +145,8 @@ class CommanderConfig:
     def __post_init__(self) -> None:
         for name in (
             "offboard_loss_timeout",
-            "offboard_min_rate_hz",
+            "takeoff_climb",
+            "takeoff_climb_rate",
             "land_speed",
             "takeoff_speed",
             "takeoff_altitude",
@@ -133,6 +157,7 @@ class CommanderConfig:
             require_positive(getattr(self, name), name)  # fmt: skip
         require_positive(self.hold_before_land_s, "hold_before_land_s", allow_zero=True)
         require_positive(self.disarm_after_land_s, "disarm_after_land_s", allow_zero=True)
+        require_positive(self.spoolup_time, "spoolup_time", allow_zero=True)
 
 
 class Commander:
@@ -155,8 +180,10 @@ class Commander:
         self.landed = True
         self.ground_contact = False
         self.events: list[str] = []  # announcements (STATUSTEXT) not yet sent
+        self.takeoff_state = TakeoffState.DISARMED
+        self._armed_since_us = 0
         self._offboard_sp: TrajectorySetpoint | None = None
-        self._sp_times: list[int] = []
+        self._offboard_sp_us: int | None = None  # when the last offboard setpoint arrived
         self._hold: TrajectorySetpoint | None = None
         self._mode_since_us = 0
         self._still_since_us: int | None = None
@@ -167,12 +194,20 @@ class Commander:
         self._land_z: float | None = None  # the landing reference's height, local NWU z
 
     @property
+    def idle(self) -> bool:
+        """Armed and not taking off yet (spool-up, ready for take-off): the firmware commands
+        idle thrust, level, instead of the setpoint (PX4: a setpoint of no thrust)."""
+        return self.armed and self.takeoff_state is not TakeoffState.FLIGHT
+
+    @property
     def on_ground(self) -> bool:
         """Landed, or touching down: the controllers level and their adaptation holds."""
         return self.landed or self.ground_contact
 
     # -- commands ------------------------------------------------------------------------
-    def arm(self, now_us: int, force: bool = False) -> Answer:
+    def arm(self, now_us: int, force: bool = False, in_air: bool = False) -> Answer:
+        """``in_air``: the vehicle is already flying (a run that starts in the air), so the
+        take-off handling starts in FLIGHT (PX4's skip_takeoff)."""
         if self.armed:
             return _accepted("already armed")
         if not self.config.arm_enabled:  # even forced: the configuration says never
@@ -182,6 +217,8 @@ class Commander:
             if problems:  # the issue's contract: DENIED (PX4 answers TEMPORARILY_REJECTED)
                 return _denied(f"Arming denied: {'; '.join(problems)}")
         self.armed = True
+        self._armed_since_us = now_us
+        self.takeoff_state = TakeoffState.FLIGHT if in_air else TakeoffState.SPOOLUP
         self.failsafe = None
         self.monitor.reset()
         self._hold = None
@@ -194,13 +231,16 @@ class Commander:
         if not force and not self.landed:
             return _later("Disarming denied: not landed")
         self.armed = False
+        self.takeoff_state = TakeoffState.DISARMED
         self.failsafe = None
         self._announce("Disarmed" + (" (forced)" if force else ""))
         return _accepted("disarmed")
 
     def set_mode(self, mode: FlightMode, now_us: int) -> Answer:
-        if mode is FlightMode.OFFBOARD and not self._offboard_stream_ok(now_us):
-            return _later("Switching to Offboard denied: no offboard setpoint stream")
+        if mode is FlightMode.OFFBOARD:
+            problem = self._offboard_unavailable(now_us)
+            if problem is not None:
+                return _later(f"Switching to Offboard denied: {problem}")
         if mode is FlightMode.AUTO_TAKEOFF:
             return self.takeoff(now_us)
         self._enter(mode, now_us)
@@ -235,11 +275,20 @@ class Commander:
 
     def offboard_setpoint(self, setpoint: TrajectorySetpoint, now_us: int) -> None:
         self._offboard_sp = setpoint
-        self._sp_times = [*self._sp_times[-4:], now_us]
+        self._offboard_sp_us = now_us
 
     # -- the task ------------------------------------------------------------------------
     def update(self, now_us: int, state: VehicleState) -> TrajectorySetpoint | None:
-        """The setpoint to fly now, or None when the outputs must be off (disarmed)."""
+        """The setpoint to fly now, or None when the outputs must be off (disarmed).
+
+        While :attr:`idle` the setpoint is what the vehicle would fly once it takes off;
+        whether it asks for the take-off decides the take-off state."""
+        sp = self._setpoint(now_us, state)
+        if sp is not None:
+            self._update_takeoff(now_us, state, sp)
+        return sp
+
+    def _setpoint(self, now_us: int, state: VehicleState) -> TrajectorySetpoint | None:
         self._last_state = state
         self._detect_landed(now_us, state)
         if not self.armed:
@@ -248,8 +297,8 @@ class Commander:
         offboard = self.mode is FlightMode.OFFBOARD
         if (
             offboard
-            and self._sp_times
-            and (now_us - self._sp_times[-1] > c.offboard_loss_timeout * 1e6)
+            and self._offboard_sp_us is not None
+            and (now_us - self._offboard_sp_us > c.offboard_loss_timeout * 1e6)
         ):
             action = c.offboard_loss_action
             self._fail("Failsafe: offboard setpoints lost", action, now_us)
@@ -267,6 +316,8 @@ class Commander:
             self._land_z = z = hold.position[2] - c.land_speed * t
             return _moved(hold, now_us, z, -c.land_speed)
         if self.mode is FlightMode.AUTO_TAKEOFF:
+            if self.idle:  # the climb starts from the ground when the rotors are up
+                self._mode_since_us, t = now_us, 0.0
             target = self._takeoff_z
             if target is None:
                 target = hold.position[2] + c.takeoff_altitude
@@ -277,6 +328,25 @@ class Commander:
         return hold
 
     # -- internals -----------------------------------------------------------------------
+    def _update_takeoff(self, now_us: int, state: VehicleState, sp: TrajectorySetpoint) -> None:
+        """PX4's ``TakeoffHandling::updateTakeoffState``: spool-up, then ready for take-off
+        until ``sp`` asks for one; landed again, ready again."""
+        c = self.config
+        if self.takeoff_state is TakeoffState.SPOOLUP:
+            if now_us - self._armed_since_us >= c.spoolup_time * 1e6:
+                self.takeoff_state = TakeoffState.READY_FOR_TAKEOFF
+        if self.takeoff_state is TakeoffState.READY_FOR_TAKEOFF:
+            here = sp.at(now_us)
+            climb = here.position[2] - state.position[2] > c.takeoff_climb
+            if self.mode is FlightMode.AUTO_TAKEOFF or climb or (
+                here.velocity[2] > c.takeoff_climb_rate
+            ):
+                self.takeoff_state = TakeoffState.FLIGHT
+                self.landed = False
+                self._still_since_us = None
+        elif self.takeoff_state is TakeoffState.FLIGHT and self.landed:
+            self.takeoff_state = TakeoffState.READY_FOR_TAKEOFF
+
     def _enter(self, mode: FlightMode, now_us: int, failsafe: str | None = None) -> None:
         """Switch mode; ``failsafe`` is the failsafe it serves (None: a commanded mode,
         which ends any failsafe)."""
@@ -336,10 +406,16 @@ class Commander:
             )  # fmt: skip
         return self._hold
 
-    def _offboard_stream_ok(self, now_us: int) -> bool:
-        period = 1e6 / self.config.offboard_min_rate_hz
-        times = self._sp_times
-        return len(times) >= 2 and now_us - times[-1] <= period and times[-1] - times[-2] <= period
+    def _offboard_unavailable(self, now_us: int) -> str | None:
+        """Why OFFBOARD cannot be entered now, None if it can (PX4's ``offboardCheck.cpp``):
+        a setpoint younger than COM_OF_LOSS_T, and a valid estimate to fly it on."""
+        last = self._offboard_sp_us
+        if last is None or now_us - last > self.config.offboard_loss_timeout * 1e6:
+            return "no offboard setpoint stream (none within COM_OF_LOSS_T)"
+        state = self._last_state
+        if state is None or not state.healthy:
+            return "no valid position estimate"
+        return None
 
     def _detect_landed(self, now_us: int, state: VehicleState) -> None:
         c = self.config
@@ -358,7 +434,10 @@ class Commander:
             and state.position[2] - self._land_z > c.contact_gap
         )
         was_landed = self.landed
-        flying = self.mode in (FlightMode.AUTO_TAKEOFF, FlightMode.OFFBOARD)
+        flying = self.takeoff_state is TakeoffState.FLIGHT and self.mode in (
+            FlightMode.AUTO_TAKEOFF,
+            FlightMode.OFFBOARD,
+        )
         # Moving faster than 3× the still speed while armed is flight, whatever the mode
         # (a hold after a lift-off, a landing started in the air).
         moving = float(np.linalg.norm(state.velocity)) > 3.0 * c.landed_speed

@@ -184,7 +184,7 @@ class Firmware:
         stream raise ``RuntimeError`` with its reason). This instant's tasks then run again,
         armed, so the first output already flies.
         """
-        answer = self.commander.arm(now_us)
+        answer = self.commander.arm(now_us, in_air=True)
         if answer.accepted:
             answer = self.commander.set_mode(FlightMode.OFFBOARD, now_us)
             if not answer.accepted:
@@ -265,6 +265,14 @@ class Firmware:
             self.shaper.reset()
             return
         state, sp = active
+        if self.commander.idle:
+            # Armed, not taking off yet: no thrust, level, the position loop reset — PX4's
+            # "not taking off" setpoint; the vehicle stays on the ground (commander.py).
+            self.shaper.reset()
+            self.position_controller.reset()
+            level = np.array([0.0, 0.0, sp.yaw])
+            self.topics.attitude_setpoint.publish(AttitudeSetpoint(now_us, level, np.zeros(3), 0.0))
+            return
         if sp.position_only:  # a step: fly it as a limited trajectory
             sp = self.shaper.shape(sp, state, now_us, self._dt_outer)
         else:

@@ -187,10 +187,10 @@ def test_disarm_is_refused_in_the_air_unless_forced():
     c = Commander()
     c.update(0, _state(0))
     c.arm(0)
-    for t in (0, 100_000):
+    for t in (0, 100_000, 1_100_000):
         c.offboard_setpoint(_setpoint(t), t)
     c.set_mode(FlightMode.OFFBOARD, 100_000)
-    c.update(150_000, _state(150_000, vz=0.3))
+    c.update(1_150_000, _state(1_150_000, z=1.0, vz=0.3))  # spooled up, asked to climb 1 m
     answer = c.disarm()
     assert answer.verdict is Verdict.TEMPORARILY_REJECTED and "not landed" in answer.text
     assert c.disarm(force=True).accepted and not c.armed
@@ -213,7 +213,7 @@ def test_refusals_say_whether_a_retry_can_help():
 
 
 def test_takeoff_climbs_to_its_target_or_the_default_height():
-    c = Commander(CommanderConfig(takeoff_speed=1.0, takeoff_altitude=2.5))
+    c = Commander(CommanderConfig(takeoff_speed=1.0, takeoff_altitude=2.5, spoolup_time=0.0))
     c.update(0, _state(0, z=0.4))
     assert c.arm(0).accepted
     answer = c.takeoff(0, target_z=0.3)  # below the vehicle: asking again cannot help
