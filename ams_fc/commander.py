@@ -332,15 +332,14 @@ class Commander:
         """PX4's ``TakeoffHandling::updateTakeoffState``: spool-up, then ready for take-off
         until ``sp`` asks for one; landed again, ready again."""
         c = self.config
-        if self.takeoff_state is TakeoffState.SPOOLUP:
-            if now_us - self._armed_since_us >= c.spoolup_time * 1e6:
-                self.takeoff_state = TakeoffState.READY_FOR_TAKEOFF
+        spooled = now_us - self._armed_since_us >= c.spoolup_time * 1e6
+        if self.takeoff_state is TakeoffState.SPOOLUP and spooled:
+            self.takeoff_state = TakeoffState.READY_FOR_TAKEOFF
         if self.takeoff_state is TakeoffState.READY_FOR_TAKEOFF:
             here = sp.at(now_us)
-            climb = here.position[2] - state.position[2] > c.takeoff_climb
-            if self.mode is FlightMode.AUTO_TAKEOFF or climb or (
-                here.velocity[2] > c.takeoff_climb_rate
-            ):
+            above = here.position[2] - state.position[2] > c.takeoff_climb
+            climbs = above or here.velocity[2] > c.takeoff_climb_rate
+            if self.mode is FlightMode.AUTO_TAKEOFF or climbs:
                 self.takeoff_state = TakeoffState.FLIGHT
                 self.landed = False
                 self._still_since_us = None
