@@ -56,6 +56,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ams_common.realtime import freeze_heap, request_fifo_priority
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
+from ams_fc.boot import BootBeacon
 from ams_fc.estimation.alignment import ground_alignment, in_flight_alignment
 from ams_fc.firmware import Firmware, FirmwareConfig
 from ams_fc.flight_log import AttitudeSetpointLog
@@ -69,6 +70,7 @@ from ams_fc.gcs import (
     Rejections,
 )
 from ams_fc.gcs.counters import counter_values
+from ams_fc.links import DEFAULT_GROUND, GroundSpec, add_link_arguments, link_options
 from ams_fc.topics import (
     BaroMeasurement,
     EncoderMeasurement,
@@ -110,23 +112,6 @@ DEFAULT_RX_RATE = 2000.0
 
 
 @dataclass(frozen=True)
-class GroundSpec:
-    """One ground link: send to ``host:port`` from ``local_port`` (0 = any free port)."""
-
-    host: str
-    port: int
-    local_port: int
-
-    @property
-    def name(self) -> str:
-        return f"{self.host}:{self.port}"
-
-
-#: PX4 SITL's two links: the offboard API (MAVSDK) and the GCS (QGroundControl).
-DEFAULT_GROUND = (GroundSpec("127.0.0.1", 14540, 14580), GroundSpec("127.0.0.1", 14550, 18570))
-
-
-@dataclass(frozen=True)
 class Options:
     plant_port: int = 14560
     bind: str = "0.0.0.0"
@@ -152,25 +137,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _port(text: str, *, allow_zero: bool = False) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
-    if not (0 if allow_zero else 1) <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"port out of range: {port}")
-    return port
-
-
-def _ground_spec(text: str) -> GroundSpec:
-    """``HOST:PORT`` or ``HOST:PORT@LOCAL`` (LOCAL defaults to 0: a free port)."""
-    remote, _, local = text.partition("@")
-    host, sep, port = remote.rpartition(":")
-    if not sep or not host:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT[@LOCAL], got {text!r}")
-    return GroundSpec(host, _port(port), _port(local, allow_zero=True) if local else 0)
 
 
 def _home(text: str) -> Home | None:
@@ -208,26 +174,7 @@ def parse_args(argv: list[str] | None = None) -> Options:
         description="The flight firmware as a process, speaking "
         "MAVLink like PX4 SITL (lockstep with the plant).",
     )
-    p.add_argument(
-        "--plant-port",
-        type=_port,
-        default=14560,
-        help="UDP port the plant sends to (default 14560, PX4's simulator port)",
-    )
-    p.add_argument(
-        "--gcs",
-        type=_ground_spec,
-        action="append",
-        metavar="HOST:PORT[@LOCAL]",
-        help="a ground link: send to HOST:PORT from local port LOCAL (repeatable; "
-        "default 127.0.0.1:14540@14580 and 127.0.0.1:14550@18570, as PX4 SITL)",
-    )
-    p.add_argument(
-        "--bind",
-        default="0.0.0.0",
-        metavar="ADDR",
-        help="local address of every socket (default 0.0.0.0, as PX4)",
-    )
+    add_link_arguments(p)
     p.add_argument(
         "--mass-error",
         type=_finite,
@@ -317,10 +264,11 @@ def parse_args(argv: list[str] | None = None) -> Options:
     a = p.parse_args(argv)
     if a.allow_unsigned and a.signing_key is None:
         p.error("--allow-unsigned needs --signing-key")
+    bind, plant_port, ground = link_options(a)
     return Options(
-        plant_port=a.plant_port,
-        bind=a.bind,
-        ground=tuple(a.gcs) if a.gcs else DEFAULT_GROUND,
+        plant_port=plant_port,
+        bind=bind,
+        ground=ground,
         mass_error=a.mass_error,
         vehicle_config=a.vehicle_config,
         param_file=a.param_file,
@@ -576,6 +524,17 @@ class FcProcess:
         except OSError as err:
             self.close()
             raise ValueError(f"--stats {options.stats}: {err.strerror or err}") from None
+
+    @staticmethod
+    def check(options: Options) -> None:
+        """What the constructor would refuse in the options' files, checked before the
+        warm-up so that a typo is reported at once (``ValueError``)."""
+        files = (("--stats", options.stats), ("--tlog", options.tlog))
+        for flag, path in (*files, ("--setpoint-log", options.setpoint_log)):
+            if path is not None and not path.parent.is_dir():
+                raise ValueError(f"{flag} {path}: no such directory")
+        if options.signing_key is not None:
+            load_key(options.signing_key)
 
     def _signing_policy(self) -> SigningPolicy | None:
         path = self.options.signing_key
@@ -923,21 +882,38 @@ class FcProcess:
         os.replace(tmp, path)
 
 
-def main(argv: list[str] | None = None) -> int:
-    options = parse_args(argv)
+def main(argv: list[str] | None = None, beacon: BootBeacon | None = None) -> int:
+    """``beacon``: the boot beacon :mod:`ams_fc.boot` started on this process's ports (the
+    ``ams-fc`` script); it serves them until the firmware is warm, then hands them over."""
     try:
+        options = parse_args(argv)
         firmware = build_firmware(options)
-        process = FcProcess(options, firmware)
+        FcProcess.check(options)
     except ValueError as err:
         print(f"ams-fc: error: {err}", file=sys.stderr)
         return 2
+    except SystemExit:
+        if beacon is not None:
+            beacon.stop()
+        raise
     if options.realtime:
         print(f"ams-fc: {request_fifo_priority()}", file=sys.stderr, flush=True)
+    if beacon is not None:
+        beacon.phase = "warming up"
     try:  # before serving: a real-time plant must not meet the kernels' first-call stall
         spent = warm_up(firmware.vehicle, firmware.params.config, firmware.external_state)
         print(f"ams-fc: warm-up {spent:.2f} s", file=sys.stderr, flush=True)
     except RuntimeError as err:  # parameters the synthetic hover cannot arm with
         print(f"ams-fc: warm-up skipped: {err}", file=sys.stderr, flush=True)
+    if beacon is not None:  # the same ports (a free local port as the beacon got it)
+        summary = beacon.stop()
+        options = dataclasses.replace(options, ground=summary.ground)
+        print(summary.line(), file=sys.stderr, flush=True)
+    try:
+        process = FcProcess(options, firmware)
+    except ValueError as err:
+        print(f"ams-fc: error: {err}", file=sys.stderr)
+        return 2
     freeze_heap()  # the start-up's objects out of the collector's reach (no 40 ms pauses)
     return process.run()
 

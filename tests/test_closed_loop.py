@@ -120,7 +120,7 @@ def test_take_off_from_the_ground_and_hover_with_the_arm_hanging():
     the filtered 12-bit encoders (with the earlier joint gains this went into a limit cycle
     and lost the arm)."""
     q, fw = _fly_from_the_ground(lambda t: (0.0, 0.0, 2.0), duration_s=15.0)
-    hovering = q[5000:]  # from t = 5 s
+    hovering = q[6000:]  # from t = 6 s: armed at 1 s, then 1 s of spool-up [MPC_SPOOLUP_TIME]
     assert np.abs(hovering[:, 2] - 2.0).max() < 0.02
     assert np.rad2deg(np.abs(hovering[:, 6:8])).max() < 2.0
     assert fw.estimator.arm.reinitializations == 0

@@ -238,7 +238,8 @@ def test_cli_help_and_one_line_errors(tmp_path: Path) -> None:
 
 def test_heartbeat_identity_like_px4(fc: FcUnderTest) -> None:
     for client in (fc.ground, fc.gcs):
-        hb = client.next("HEARTBEAT")
+        # Past the boot (UNINIT while the firmware loads, tests/test_boot.py): the vehicle.
+        hb = client.next("HEARTBEAT", where=lambda m: m.system_status != mavlink.MAV_STATE_UNINIT)
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         assert hb.type == mavlink.MAV_TYPE_QUADROTOR
@@ -348,7 +349,7 @@ def test_arm_offboard_and_setpoint_rules(fc: FcUnderTest) -> None:
                 POSITION_ONLY,
                 0.0,
                 0.0,
-                -HOVER_Z,
+                -HOVER_Z - 1.0,  # 1 m up: asks for the take-off (commander's take-off handling)
                 math.nan,
                 math.nan,
                 math.nan,
@@ -380,6 +381,9 @@ def test_arm_offboard_and_setpoint_rules(fc: FcUnderTest) -> None:
         assert mm.decode_arm_state(state).angles_setpoint[1] == pytest.approx(0.4)
         # Velocity only (PX4's mask 0x0DC7) in the body frame is fine.
         g.setpoint(0x0DC7, vx=0.2, frame=mavlink.MAV_FRAME_BODY_NED)
+        deadline = time.monotonic() + TIMEOUT  # the rotors spool up (1 s), then lift
+        while fc.plant.max_control <= 0.3 and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         stop.set()
         streamer.join()

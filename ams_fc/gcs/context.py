@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_fc.boot import COMPONENT_ID, SYSTEM_ID  # the identity, from the first heartbeat on
 from ams_fc.firmware import Firmware
 from ams_fc.gcs.counters import CounterSources, Rejections
 from ams_fc.gcs.statustext import statustext_chunks
@@ -37,8 +38,6 @@ __all__ = [
 
 Message = mavlink.MAVLink_message
 
-SYSTEM_ID = 1
-COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1, PX4's autopilot component
 _WARN_INTERVAL_S = 1.0  # at most one STATUSTEXT per rejection kind per second (wall clock)
 _STATUSTEXT_LEN = 50
 

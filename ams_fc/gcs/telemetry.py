@@ -19,6 +19,7 @@ from importlib import metadata
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_fc.boot import AUTOPILOT, VEHICLE_TYPE
 from ams_fc.commander import FlightMode
 from ams_fc.gcs.context import GroundContext, GroundLink, Message, clamp_int
 from ams_fc.gcs.counters import counter_values, named_values
@@ -161,8 +162,8 @@ class Telemetry:
         if c.failsafe is not None:  # PX4: CRITICAL while a failsafe acts
             status = mavlink.MAV_STATE_CRITICAL
         return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
+            VEHICLE_TYPE,
+            AUTOPILOT,
             base,
             c.mode.px4_custom_mode,
             status,
