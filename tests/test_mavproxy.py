@@ -1,9 +1,11 @@
 """MAVProxy, headless, against the real `ams-plant` + `ams-fc` (docs/fc_process.md).
 
 MAVProxy (PyPI ``MAVProxy``) connects as it connects to PX4 SITL, reads the PX4 mode from
-the heartbeat (it prints ``POSCTL``), arms with ``arm throttle`` and disarms with
-``disarm``, its commands written to its standard input. A pymavlink companion on the FC's
-second link sees the HEARTBEAT armed flag change, and the FC's stats count the commands.
+the heartbeat (it prints ``POSCTL``), arms with ``arm throttle``, waits 10 s and disarms
+with ``disarm``, its commands written to its standard input. Armed without a take-off the
+vehicle idles on the ground (PX4's take-off handling: it must not lift, and the disarm is
+accepted as landed). A pymavlink companion on the FC's second link sees the HEARTBEAT
+armed flag change, the plant's truth shows the height, the FC's stats count the commands.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not instal
 
 JOINTS = (math.radians(20.0), math.radians(30.0))  # see tests/test_mavsdk.py
 TIMEOUT_S = 30.0
+BOOT_TIMEOUT_S = 300.0  # the FC heartbeats while it boots; a cold numba cache takes minutes
+ARMED_IDLE_S = 10.0  # the issue's wait between `arm throttle` and `disarm`
+LIFT_M = 0.005  # higher than this above its feet, the idle vehicle lifted (it rose 1.3 cm)
 
 
 class Console:
@@ -71,9 +76,15 @@ def test_mavproxy_shows_mode_arms_and_disarms(tmp_path: Path) -> None:
             console = Console(proc)
             console.wait_for("POSCTL")  # PX4's mode name, from the custom mode
             companion.wait_armed(False, TIMEOUT_S)
+            deadline = time.monotonic() + BOOT_TIMEOUT_S  # the FC writes its stats once booted
+            while not sim.stats.exists() and time.monotonic() < deadline:
+                time.sleep(0.1)
             time.sleep(2.0)  # the estimator aligns on the first poses (pre-arm check)
+            z_ground = sim.truth_position_nwu()[2]
             console.send("arm throttle")
             armed_after_s = companion.wait_armed(True, TIMEOUT_S)
+            time.sleep(ARMED_IDLE_S)
+            z_armed = sim.truth_position_nwu()[2]  # the truth log is ≤ 0.5 s old
             console.send("disarm")
             disarmed_after_s = companion.wait_armed(False, TIMEOUT_S)
             print(f"MAVProxy: armed after {armed_after_s:.2f} s, disarmed {disarmed_after_s:.2f} s")
@@ -85,3 +96,5 @@ def test_mavproxy_shows_mode_arms_and_disarms(tmp_path: Path) -> None:
     commands = stats["ground"]["commands"]
     assert commands.get("MAV_CMD_COMPONENT_ARM_DISARM:ACCEPTED", 0) >= 2, commands
     assert stats["armed"] is False
+    assert commands.get("MAV_CMD_COMPONENT_ARM_DISARM:TEMPORARILY_REJECTED", 0) == 0, commands
+    assert z_armed - z_ground < LIFT_M, (z_ground, z_armed)

@@ -42,6 +42,7 @@ T = TypeVar("T")
 JOINTS = (math.radians(20.0), math.radians(30.0))  # scenario I's, as tests/test_mavsdk.py
 POINTS_NED = ((0.0, 0.0, -2.0), (1.0, 0.0, -2.0))
 REACH_M = 0.2
+SETTLED_M_S = 0.05
 DISCOVERY_S = 5.0  # the bound, from the FC's start
 LAND_SIM_S = 8.0  # land() from 2 m to disarmed, simulated seconds
 PHASE_TIMEOUT_S = 60.0  # wall-clock bound of each phase (lockstep runs near real time)
@@ -134,6 +135,14 @@ async def _fly(sim: Sitl, log: dict[str, Any]) -> None:
                 PHASE_TIMEOUT_S,
             )
             log[str(target)] = round(pv.position.down_m, 3)
+            await first(  # settled there before the next move (as a script waits at a point)
+                telemetry.subscribe_position_velocity_ned(),
+                lambda pv: (
+                    math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
+                    < SETTLED_M_S
+                ),
+                PHASE_TIMEOUT_S,
+            )
         await asyncio.wait_for(offboard.stop(), 10.0)
         await asyncio.wait_for(action.land(), 10.0)
         land_us = clock["us"]
