@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from ams_common.vehicle import VehicleParams
-from ams_fc.commander import Commander, CommanderConfig, FlightMode, Verdict
+from ams_fc.commander import Commander, CommanderConfig, FlightMode, TakeoffState, Verdict
 from ams_fc.firmware import Firmware
 from ams_fc.params import MAX_NAME_LENGTH
 from ams_fc.scheduler import Scheduler
@@ -249,3 +251,70 @@ def test_a_task_that_raises_is_counted_and_the_schedule_goes_on():
         s.run_due(t)
     assert failing.stats.errors == 5 and "boom" in failing.stats.last_error
     assert good == list(range(0, 10_000, 2000))
+
+
+# -- take-off handling and offboard entry as PX4's ----------------------------------------
+def test_offboard_is_available_on_one_recent_setpoint_as_px4s_offboard_check():
+    """MAVSDK sends one setpoint, then switches (offboardCheck.cpp: younger than
+    COM_OF_LOSS_T is enough); an older one, or an unhealthy estimate, is refused."""
+    c = Commander(CommanderConfig(offboard_loss_timeout=1.0))
+    c.update(0, _state(0))
+    c.arm(0)
+    c.offboard_setpoint(_setpoint(0), 0)
+    assert c.set_mode(FlightMode.OFFBOARD, 900_000).accepted
+    c.set_mode(FlightMode.POSCTL, 1_000_000)
+    answer = c.set_mode(FlightMode.OFFBOARD, 1_100_000)  # 1.1 s old
+    assert answer.verdict is Verdict.TEMPORARILY_REJECTED and "COM_OF_LOSS_T" in answer.text
+    c.offboard_setpoint(_setpoint(1_200_000), 1_200_000)
+    c.update(1_200_000, _state(1_200_000, healthy=False))
+    answer = c.set_mode(FlightMode.OFFBOARD, 1_200_000)
+    assert answer.verdict is Verdict.TEMPORARILY_REJECTED and "estimate" in answer.text
+
+
+def test_armed_on_the_ground_it_idles_until_a_take_off_is_wanted():
+    """PX4's Takeoff.cpp: spool-up, ready for take-off (idle: no lift, landed, disarm
+    accepted) whatever POSCTL holds; a take-off afterwards flies; landed again, ready."""
+    c = Commander(CommanderConfig(spoolup_time=1.0, landed_time_s=1.0, disarm_after_land_s=60.0))
+    ground = 0.4
+    c.update(0, _state(0, z=ground))
+    assert c.takeoff_state is TakeoffState.DISARMED and not c.idle
+    assert c.arm(0).accepted and c.takeoff_state is TakeoffState.SPOOLUP and c.idle
+    for t in range(0, 10_000_001, 10_000):  # 10 s armed in POSCTL, the hold at the vehicle
+        c.update(t, _state(t, z=ground + 0.01 * math.sin(t * 1e-5)))  # estimate noise
+        if t == 990_000:
+            assert c.takeoff_state is TakeoffState.SPOOLUP
+    assert c.takeoff_state is TakeoffState.READY_FOR_TAKEOFF and c.idle and c.landed
+    assert c.disarm().accepted and c.takeoff_state is TakeoffState.DISARMED
+    t = 11_000_000
+    c.arm(t)
+    assert c.takeoff(t).accepted
+    sp = c.update(t + 500_000, _state(t + 500_000, z=ground))  # spooling up: the climb waits
+    assert c.idle and sp.position[2] == pytest.approx(ground)
+    c.update(t + 1_000_000, _state(t + 1_000_000, z=ground))
+    assert c.takeoff_state is TakeoffState.FLIGHT and not c.idle and not c.landed
+    sp = c.update(t + 1_500_000, _state(t + 1_500_000, z=ground + 0.5, vz=1.0))
+    assert sp.position[2] == pytest.approx(ground + 0.5)  # climbs from the spooled-up start
+    c.set_mode(FlightMode.AUTO_LAND, t + 2_000_000)
+    for k in range(300):  # back on the ground, still: landed, ready for take-off again
+        tk = t + 2_000_000 + k * 10_000
+        c.update(tk, _state(tk, z=ground))
+    assert c.landed and c.takeoff_state is TakeoffState.READY_FOR_TAKEOFF and c.idle
+
+
+def test_an_offboard_climb_request_is_a_take_off_and_an_in_air_arm_skips_it():
+    c = Commander(CommanderConfig(spoolup_time=0.0))
+    c.update(0, _state(0, z=0.4))
+    c.arm(0)
+    z3, z2 = np.zeros(3), np.zeros(2)
+    near = TrajectorySetpoint(0, np.array([0.0, 0.0, 0.5]), z3, z3, 0.0, z2, z2, z2)
+    c.offboard_setpoint(near, 0)  # 0.1 m up: ground noise, not a take-off
+    assert c.set_mode(FlightMode.OFFBOARD, 0).accepted
+    c.update(10_000, _state(10_000, z=0.4))
+    assert c.idle and c.landed
+    c.offboard_setpoint(_setpoint(20_000), 20_000)  # 1.6 m up
+    c.update(20_000, _state(20_000, z=0.4))
+    assert c.takeoff_state is TakeoffState.FLIGHT and not c.landed
+    flying = Commander()
+    flying.update(0, _state(0))
+    assert flying.arm(0, in_air=True).accepted
+    assert flying.takeoff_state is TakeoffState.FLIGHT and not flying.idle
