@@ -44,6 +44,7 @@ from sim_plant.commands import RotorCommand, WrenchCommand
 from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
+from tools.kernels import warm_kernels
 from tools.metrics import ErrorLog, format_table
 from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
@@ -55,6 +56,7 @@ __all__ = ["RunSpec", "main", "run_inproc", "setpoint"]
 
 OFFBOARD_RATE_HZ = 50.0
 PARAM_DIR = Path(__file__).resolve().parent / "params"
+_COMPILE_NOTE_S = 0.5  # compiling longer than this before a run is said beside its RTF
 
 
 def load_param_file(firmware: Firmware, path: Path) -> None:
@@ -121,6 +123,7 @@ def run_inproc(
 
     failsafe: str | None = None  # the first failsafe of the flight, if any
     lost: str | None = None  # why the simulated vehicle was lost, if it was
+    compile_s = warm_kernels(nominal, firmware.params.config, config)  # not timed
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
     # period before t = 0), the vehicle armed and in offboard as a ground script leaves it.
@@ -164,6 +167,7 @@ def run_inproc(
 
     metrics = run_metrics(spec, scenario, log, duration, wall, {
         "mode": "inproc",
+        "compile_s": compile_s,
         "failsafe": failsafe,
         "lost": lost,
         "scored_from_s": score_start,
@@ -352,6 +356,11 @@ def _main(argv: list[str] | None) -> int:
                     f"δ = {delta:+.1f}, seed {args.seed} — "
                     f"real-time factor {metrics['real_time_factor']:.1f}×"
                 )
+                if metrics.get("compile_s", 0.0) > _COMPILE_NOTE_S:
+                    title += (
+                        f" (numba compiled the kernels for {metrics['compile_s']:.1f} s "
+                        "first: not counted; the next runs load them from the cache)"
+                    )
                 print(format_table(title, metrics, paper))
                 if metrics.get("failsafe"):  # scored as flown: up to the failsafe, and after
                     print(f"  ! the flight ended in a failsafe: {metrics['failsafe']}")

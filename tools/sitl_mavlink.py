@@ -29,6 +29,7 @@ last line it printed.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import subprocess
@@ -42,11 +43,13 @@ import tomli_w
 from tqdm import tqdm
 
 from ams_common.vehicle import VehicleParams
+from ams_fc.firmware import FirmwareConfig
 from ams_fc.flight_log import attitude_setpoints
 from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import dump_config
 from sim_plant.process import LOST_EXIT
 from tools.ground import FAILSAFE_EXIT
+from tools.kernels import warm_kernels
 from tools.metrics import ErrorLog
 from tools.netem import LinkFault, fault_args
 from tools.run_spec import RunSpec, plant_config, run_metrics
@@ -210,8 +213,14 @@ def run_mavlink(
     # Where the plant and the FC send: the relay's port on a faulty link, else the peer's.
     send_to = {"plant": plant_port, "ground": ground_port}
 
+    # Compiled here, once, if the cache is cold: the FC and the plant then load the kernels
+    # from numba's cache, and the clock below measures the flight only.
+    fw_config = FirmwareConfig()
+    fw_config = dataclasses.replace(
+        fw_config, system=dataclasses.replace(fw_config.system, controller=spec.controller)
+    )
+    compile_s = warm_kernels(truth.with_mass_error(spec.mass_error), fw_config, config)
     children = _Children(out)
-    wall = time.perf_counter()
     try:
         for (name, fault), port in zip(relays.items(), relay_ports, strict=False):
             children.start(f"netem_{name}", "tools.netem", [
@@ -252,6 +261,7 @@ def run_mavlink(
             plant_args += ["--payload-mass", repr(scenario.payload_mass),
                            "--payload-time", repr(scenario.payload_time)]  # fmt: skip
         children.wait_for_line("ground", "waiting for the vehicle", _START_TIMEOUT_S)
+        wall = time.perf_counter()  # the FC is up (warm), the ground waits: the flight starts
         children.start("plant", "sim_plant.process", plant_args)
         _wait_for_plant(children, truth_path, end_us // dt_us + 1, spec.label, progress)
         wall = time.perf_counter() - wall
@@ -273,6 +283,7 @@ def run_mavlink(
     plant_stats = json.loads((out / "plant_stats.json").read_text(encoding="utf-8"))
     extra = {
         "mode": "mavlink",
+        "compile_s": compile_s,
         "failsafe": children.failsafe.removeprefix("ams-ground: failsafe: ") or None,
         "lost": children.lost.removeprefix("ams-plant: ") or None,
         "scored_from_s": score_start,

@@ -1,0 +1,59 @@
+"""numba compiles once: every kernel is cached, and a second start compiles nothing.
+
+Issue 14's "no first-run penalty": only the first run after an install compiles (it is
+then excluded from the runners' real-time factor, tools/kernels.py); every later process
+loads the machine code from numba's cache. A kernel without ``cache=True`` — or one whose
+cache numba cannot use — would compile in every process again.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import pkgutil
+import subprocess
+import sys
+
+from numba.core.caching import NullCache
+from numba.core.registry import CPUDispatcher
+
+PACKAGES = ("ams_common", "ams_fc", "mavlink_bridge", "sim_plant", "tools")
+_WARM = """
+import json
+from sim_plant.config import PlantConfig
+from ams_fc.firmware import FirmwareConfig
+from tools.kernels import warm_kernels
+config = PlantConfig()
+print(json.dumps({"compile_s": warm_kernels(config.vehicle, FirmwareConfig(), config)}))
+"""
+
+
+def _dispatchers() -> dict[str, CPUDispatcher]:
+    found = {}
+    for package in PACKAGES:
+        root = importlib.import_module(package)
+        for info in pkgutil.walk_packages(root.__path__, f"{package}."):
+            module = importlib.import_module(info.name)
+            for name, value in vars(module).items():
+                if isinstance(value, CPUDispatcher) and value.__module__ == info.name:
+                    found[f"{info.name}.{name}"] = value
+    return found
+
+
+def test_every_numba_kernel_in_the_tree_is_cached() -> None:
+    kernels = _dispatchers()
+    assert len(kernels) > 20  # the walk found the tree's kernels
+    uncached = [name for name, d in kernels.items() if isinstance(d._cache, NullCache)]
+    assert not uncached, f"kernels without cache=True: {uncached}"
+
+
+def test_a_second_process_loads_every_kernel_from_the_cache() -> None:
+    runs = []
+    for _ in range(2):  # the first may compile (a cold cache); the second must not
+        run = subprocess.run(
+            [sys.executable, "-c", _WARM], capture_output=True, text=True, timeout=1800
+        )
+        assert run.returncode == 0, run.stderr
+        runs.append(json.loads(run.stdout.splitlines()[-1])["compile_s"])
+    print(f"numba compilation: first process {runs[0]:.2f} s, second {runs[1]:.2f} s")
+    assert runs[1] == 0.0
