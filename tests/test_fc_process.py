@@ -47,6 +47,7 @@ STEP_US = 2000  # the fake plant's lockstep step: IMU at 500 Hz
 HOVER_Z = 1.0  # m, NWU
 JOINTS = (0.1, -0.2)  # rad
 TIMEOUT = 10.0  # s, upper bound of every wait (they normally take well under a second)
+BOOT_TIMEOUT = 300.0  # s: the FC heartbeats UNINIT while it loads (minutes on a cold cache)
 
 
 def fc_command() -> list[str]:
@@ -188,6 +189,11 @@ class FcUnderTest:
     def stderr(self) -> str:
         return self.stderr_path.read_text()
 
+    def wait_booted(self) -> None:
+        """The boot is over: a HEARTBEAT past UNINIT (the boot itself: tests/test_boot.py)."""
+        booted = lambda m: m.system_status != mavlink.MAV_STATE_UNINIT  # noqa: E731
+        self.ground.next("HEARTBEAT", timeout=BOOT_TIMEOUT, where=booted)
+
     def wait_ready_to_arm(self) -> None:
         """SYS_STATUS says the pre-arm check passes (the estimate is healthy), as QGC shows."""
         bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
@@ -210,6 +216,7 @@ class FcUnderTest:
 def fc(tmp_path_factory: pytest.TempPathFactory):
     under_test = FcUnderTest(tmp_path_factory.mktemp("fc"))
     try:
+        under_test.wait_booted()
         yield under_test
     finally:
         under_test.close()
@@ -436,6 +443,7 @@ def test_shutdown_keeps_logs_and_counts(fc: FcUnderTest) -> None:
 def test_without_plant_the_ground_is_served_on_the_wall_clock(tmp_path: Path) -> None:
     fc = FcUnderTest(tmp_path, plant=False)
     try:
+        fc.wait_booted()
         hb = fc.ground.next("HEARTBEAT")
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         fc.ground.next("SYS_STATUS")
