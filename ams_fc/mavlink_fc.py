@@ -889,13 +889,13 @@ def main(argv: list[str] | None = None, beacon: BootBeacon | None = None) -> int
         options = parse_args(argv)
         firmware = build_firmware(options)
         FcProcess.check(options)
-    except ValueError as err:
-        print(f"ams-fc: error: {err}", file=sys.stderr)
-        return 2
-    except SystemExit:
+    except (ValueError, SystemExit) as err:  # bad input (argparse exits 2 itself)
         if beacon is not None:
             beacon.stop()
-        raise
+        if isinstance(err, SystemExit):
+            raise
+        print(f"ams-fc: error: {err}", file=sys.stderr)
+        return 2
     if options.realtime:
         print(f"ams-fc: {request_fifo_priority()}", file=sys.stderr, flush=True)
     if beacon is not None:
