@@ -727,6 +727,7 @@ def test_takeoff_reads_its_amsl_altitude_or_takes_the_default(inproc: _InProcess
     assert _ack(inproc, _command(takeoff, *[math.nan] * 6, home + 5.0))[0] == 0
     assert c.mode is FlightMode.AUTO_TAKEOFF
     c.update(0, state)
+    c.update(1_000_000, state)  # the spool-up (COM_SPOO_T) is over: the climb starts
     assert c.update(10_000_000, state).position[2] == pytest.approx(5.0)  # param7 − home
     c.set_mode(FlightMode.POSCTL, 10_000_000)
     assert _ack(inproc, _command(takeoff, *[math.nan] * 7))[0] == 0  # NaN: COM_TKO_ALT
