@@ -24,9 +24,18 @@ from sim_plant.plant import Plant, PlantState
 __all__ = ["warm_kernels"]
 
 
+#: Controllers whose kernels this process has already called (once per process is enough:
+#: numba keeps them; a campaign of many short runs must not pay the warm-up each time).
+_WARM: set[str] = set()
+
+
 def warm_kernels(nominal: VehicleParams, firmware: FirmwareConfig, plant: PlantConfig) -> float:
-    """Fly the firmware's warm-up and one plant step on throwaway copies; returns the
-    seconds numba spent compiling (0.0: every kernel came from the cache)."""
+    """Fly the firmware's warm-up and one plant step on throwaway copies (once per process
+    and controller); returns the seconds numba spent compiling (0.0: every kernel came
+    from the cache, or was already loaded)."""
+    if firmware.system.controller in _WARM:
+        return 0.0
+    _WARM.add(firmware.system.controller)
     spent: list[float] = []
     with install_timer("numba:compile", spent.append):
         warm_up(nominal, firmware)
