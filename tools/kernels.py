@@ -11,6 +11,8 @@ the same cache.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 from numba.core.event import install_timer
 
@@ -38,7 +40,10 @@ def warm_kernels(nominal: VehicleParams, firmware: FirmwareConfig, plant: PlantC
     _WARM.add(firmware.system.controller)
     spent: list[float] = []
     with install_timer("numba:compile", spent.append):
-        warm_up(nominal, firmware)
+        # Parameters the synthetic hover cannot arm with (COM_ARM_ENAB = 0, ...): the
+        # firmware's kernels then load in the run, as they would without this.
+        with contextlib.suppress(RuntimeError):
+            warm_up(nominal, firmware)
         scratch = Plant(plant)
         scratch.reset(PlantState.landed(plant))
         scratch.step(RotorCommand(np.zeros(4), np.zeros(2)))
