@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from ams_common import rigid_body as rb
+from ams_common.rotations import rotation
 from ams_common.typed_config import all_finite
 from ams_common.vehicle import VehicleParams
 from sim_plant.commands import RotorCommand, WrenchCommand, as_vector
@@ -38,7 +39,7 @@ from sim_plant.sensors import SensorSuite
 from sim_plant.state import TruthSample
 from sim_plant.wind import DisturbanceGenerator, DrydenTurbulence
 
-__all__ = ["Plant", "PlantState", "PlantStats"]
+__all__ = ["Plant", "PlantState", "PlantStats", "disturbance_of"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,20 @@ class PlantStats:
 _PITCH_LIMIT = np.radians(89.5)
 
 
+def _random_streams(seed: int) -> list[np.random.SeedSequence]:
+    """The disturbance's, the wind's and the sensors' seeds: one SeedSequence spawned in a
+    fixed order, so adding a source later never reshuffles the streams of the others."""
+    return np.random.SeedSequence(seed).spawn(3)
+
+
+def disturbance_of(config: PlantConfig, seed: int | None = None) -> DisturbanceGenerator:
+    """The scored disturbance that ``Plant(config).reset(seed=seed)`` applies, step for
+    step, without flying (for tools that study the disturbance itself)."""
+    seed = config.sim.seed if seed is None else seed
+    rng = np.random.default_rng(_random_streams(seed)[0])
+    return DisturbanceGenerator(config.disturbance, config.sim.dt, rng)
+
+
 class Plant:
     def __init__(self, config: PlantConfig | None = None) -> None:
         self.config = config or PlantConfig()
@@ -100,9 +115,7 @@ class Plant:
         """Start over at t = 0 from ``state`` (default: landed). Returns the t = 0 samples."""
         state = state or PlantState.landed(self.config)
         seed = self.config.sim.seed if seed is None else seed
-        # One SeedSequence, spawned in a fixed order: adding a source later never
-        # reshuffles the streams of the existing ones.
-        dist_seq, wind_seq, sensor_seq = np.random.SeedSequence(seed).spawn(3)
+        dist_seq, wind_seq, sensor_seq = _random_streams(seed)
         self._disturbance = DisturbanceGenerator(
             self.config.disturbance, self._dt, np.random.default_rng(dist_seq)
         )
@@ -118,7 +131,16 @@ class Plant:
         self._t_us = 0
         self.stats = PlantStats()
         self._last_disturbance = (np.zeros(3), np.zeros(3))
+        self._external: tuple[np.ndarray, np.ndarray] | None = None
         return self._sensors.sample(self.truth())
+
+    def set_external_wrench(self, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0)) -> None:
+        """Apply a force on the COM (W, N) and a torque (B, N m) from the next step on, on
+        top of the disturbance, until changed (a push, a tether, a test's torque pulse)."""
+        f, m = np.array(force, dtype=float), np.array(torque, dtype=float)
+        if f.shape != (3,) or m.shape != (3,) or not (all_finite(f) and all_finite(m)):
+            raise ValueError(f"external wrench: expected two finite 3-vectors, got {f}, {m}")
+        self._external = (f, m) if f.any() or m.any() else None
 
     def set_vehicle(self, vehicle: VehicleParams) -> None:
         """Change the physical vehicle from the next step on (e.g. a payload is gripped).
@@ -159,6 +181,9 @@ class Plant:
         self._last_disturbance = (force, torque)
         u[6:9] = force
         u[9:12] = torque
+        if self._external is not None:
+            u[6:9] += self._external[0]
+            u[9:12] += self._external[1]
         u[12:15] = self._turbulence.mean_wind + self._turbulence.step() if self._drag_on else 0.0
 
         x = self._x
@@ -220,7 +245,7 @@ def _truth(x, u, mode, anchors, g, body, allocation, actuators, feet, contact):
     products; ``@`` is numpy's BLAS here too, so the values are the numpy ones.
     """
     q, qd = x[0:8].copy(), x[8:16].copy()
-    R = rb.rotation(q[3], q[4], q[5])
+    R = rotation(q[3], q[4], q[5])
     W = rb.body_rate_matrix(q[3], q[4])
     # p̈ at this instant under the held input: what the accelerometer feels.
     xdot = derivative(x, u, mode, anchors, body, allocation, actuators, feet, contact)
