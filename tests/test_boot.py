@@ -24,6 +24,7 @@ from tests.helpers import HOST, command, stop_process
 
 HEARTBEAT_WITHIN_S = 2.0  # the bound, from the process's start
 TIMEOUT_S = 10.0
+BOOT_TIMEOUT_S = 900.0  # warm: seconds; a cold numba cache on a loaded machine: minutes
 
 
 def _command(cmd: int, target: tuple[int, int] = (1, 1)) -> mavlink.MAVLink_message:
@@ -114,7 +115,7 @@ def test_boot_summary_counts_what_was_drained_and_refused(tmp_path: Path) -> Non
             first_from = ground.last_address
             for _ in range(100):
                 plant.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
-            deadline = time.monotonic() + 120.0  # warm: seconds; a cold cache: minutes
+            deadline = time.monotonic() + BOOT_TIMEOUT_S
             while "booted" not in stderr.read_text() and time.monotonic() < deadline:
                 time.sleep(0.2)
             ready = ground.recv_match(
@@ -129,7 +130,9 @@ def test_boot_summary_counts_what_was_drained_and_refused(tmp_path: Path) -> Non
     finally:
         ground.close()
         plant.close()
-    line = next(ln for ln in stderr.read_text().splitlines() if "booted in" in ln)
+    lines = [ln for ln in stderr.read_text().splitlines() if "booted in" in ln]
+    assert lines, f"not booted within {BOOT_TIMEOUT_S} s"
+    line = lines[0]
     assert "100 plant datagrams" in line, line
     assert ready is not None, "no STANDBY heartbeat after the boot"
     assert later_from == first_from  # the same local port before and after the hand-over

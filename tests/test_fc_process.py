@@ -47,7 +47,7 @@ STEP_US = 2000  # the fake plant's lockstep step: IMU at 500 Hz
 HOVER_Z = 1.0  # m, NWU
 JOINTS = (0.1, -0.2)  # rad
 TIMEOUT = 10.0  # s, upper bound of every wait (they normally take well under a second)
-BOOT_TIMEOUT = 300.0  # s: the FC heartbeats UNINIT while it loads (minutes on a cold cache)
+BOOT_TIMEOUT = 900.0  # s: the FC heartbeats UNINIT while it loads (minutes on a cold cache)
 
 
 def fc_command() -> list[str]:

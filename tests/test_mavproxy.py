@@ -27,7 +27,7 @@ pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not instal
 
 JOINTS = (math.radians(20.0), math.radians(30.0))  # see tests/test_mavsdk.py
 TIMEOUT_S = 30.0
-BOOT_TIMEOUT_S = 300.0  # the FC heartbeats while it boots; a cold numba cache takes minutes
+BOOT_TIMEOUT_S = 900.0  # the FC heartbeats while it boots; a cold numba cache takes minutes
 ARMED_IDLE_S = 10.0  # the issue's wait between `arm throttle` and `disarm`
 LIFT_M = 0.005  # higher than this above its feet, the idle vehicle lifted (it rose 1.3 cm)
 

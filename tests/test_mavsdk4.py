@@ -46,6 +46,7 @@ SETTLED_M_S = 0.05
 DISCOVERY_S = 5.0  # the bound, from the FC's start
 LAND_SIM_S = 8.0  # land() from 2 m to disarmed, simulated seconds
 PHASE_TIMEOUT_S = 60.0  # wall-clock bound of each phase (lockstep runs near real time)
+BOOT_TIMEOUT_S = 900.0  # the FC loads (or, on a cold numba cache, compiles) before it is armable
 
 
 async def first(stream: AsyncIterator[T], ok: Callable[[T], bool], timeout: float) -> T:
@@ -117,7 +118,7 @@ async def _fly(sim: Sitl, log: dict[str, Any]) -> None:
         await first(
             telemetry.subscribe_health(),
             lambda h: h.is_local_position_ok and h.is_home_position_ok and h.is_armable,
-            PHASE_TIMEOUT_S,
+            BOOT_TIMEOUT_S,
         )
         await offboard.set_position_ned(PositionNedYaw(*POINTS_NED[0], 0.0))  # one setpoint
         await asyncio.wait_for(action.arm(), 10.0)
