@@ -158,7 +158,7 @@ def test_mavsdk4_offboard_after_one_setpoint_flies_lands_and_disarms(tmp_path: P
     log: dict[str, Any] = {}
     with sitl(tmp_path, links=2) as sim, ArmCompanion(sim.ground_ports[1], JOINTS):
         try:
-            asyncio.run(asyncio.wait_for(_fly(sim, log), 6 * PHASE_TIMEOUT_S))
+            asyncio.run(asyncio.wait_for(_fly(sim, log), BOOT_TIMEOUT_S + 6 * PHASE_TIMEOUT_S))
         finally:
             print("MAVSDK 4 flight:", log)
         stats = sim.wait_stats(lambda st: not st["armed"])
