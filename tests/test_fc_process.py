@@ -47,6 +47,7 @@ STEP_US = 2000  # the fake plant's lockstep step: IMU at 500 Hz
 HOVER_Z = 1.0  # m, NWU
 JOINTS = (0.1, -0.2)  # rad
 TIMEOUT = 10.0  # s, upper bound of every wait (they normally take well under a second)
+BOOT_TIMEOUT = 900.0  # s: the FC heartbeats UNINIT while it loads (minutes on a cold cache)
 
 
 def fc_command() -> list[str]:
@@ -190,6 +191,11 @@ class FcUnderTest:
     def stderr(self) -> str:
         return self.stderr_path.read_text()
 
+    def wait_booted(self) -> None:
+        """The boot is over: a HEARTBEAT past UNINIT (the boot itself: tests/test_boot.py)."""
+        booted = lambda m: m.system_status != mavlink.MAV_STATE_UNINIT  # noqa: E731
+        self.ground.next("HEARTBEAT", timeout=BOOT_TIMEOUT, where=booted)
+
     def wait_ready_to_arm(self) -> None:
         """SYS_STATUS says the pre-arm check passes (the estimate is healthy), as QGC shows."""
         bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
@@ -212,6 +218,7 @@ class FcUnderTest:
 def fc(tmp_path_factory: pytest.TempPathFactory):
     under_test = FcUnderTest(tmp_path_factory.mktemp("fc"))
     try:
+        under_test.wait_booted()
         yield under_test
     finally:
         under_test.close()
@@ -240,7 +247,8 @@ def test_cli_help_and_one_line_errors(tmp_path: Path) -> None:
 
 def test_heartbeat_identity_like_px4(fc: FcUnderTest) -> None:
     for client in (fc.ground, fc.gcs):
-        hb = client.next("HEARTBEAT")
+        # Past the boot (UNINIT while the firmware loads, tests/test_boot.py): the vehicle.
+        hb = client.next("HEARTBEAT", where=lambda m: m.system_status != mavlink.MAV_STATE_UNINIT)
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         assert hb.type == mavlink.MAV_TYPE_QUADROTOR
@@ -350,7 +358,7 @@ def test_arm_offboard_and_setpoint_rules(fc: FcUnderTest) -> None:
                 POSITION_ONLY,
                 0.0,
                 0.0,
-                -HOVER_Z,
+                -HOVER_Z - 1.0,  # 1 m up: asks for the take-off (commander's take-off handling)
                 math.nan,
                 math.nan,
                 math.nan,
@@ -382,6 +390,9 @@ def test_arm_offboard_and_setpoint_rules(fc: FcUnderTest) -> None:
         assert mm.decode_arm_state(state).angles_setpoint[1] == pytest.approx(0.4)
         # Velocity only (PX4's mask 0x0DC7) in the body frame is fine.
         g.setpoint(0x0DC7, vx=0.2, frame=mavlink.MAV_FRAME_BODY_NED)
+        deadline = time.monotonic() + TIMEOUT  # the rotors spool up (1 s), then lift
+        while fc.plant.max_control <= 0.3 and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         stop.set()
         streamer.join()
@@ -434,6 +445,7 @@ def test_shutdown_keeps_logs_and_counts(fc: FcUnderTest) -> None:
 def test_without_plant_the_ground_is_served_on_the_wall_clock(tmp_path: Path) -> None:
     fc = FcUnderTest(tmp_path, plant=False)
     try:
+        fc.wait_booted()
         hb = fc.ground.next("HEARTBEAT")
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         fc.ground.next("SYS_STATUS")
@@ -718,6 +730,7 @@ def test_takeoff_reads_its_amsl_altitude_or_takes_the_default(inproc: _InProcess
     assert _ack(inproc, _command(takeoff, *[math.nan] * 6, home + 5.0))[0] == 0
     assert c.mode is FlightMode.AUTO_TAKEOFF
     c.update(0, state)
+    c.update(1_000_000, state)  # the spool-up (COM_SPOO_T) is over: the climb starts
     assert c.update(10_000_000, state).position[2] == pytest.approx(5.0)  # param7 − home
     c.set_mode(FlightMode.POSCTL, 10_000_000)
     assert _ack(inproc, _command(takeoff, *[math.nan] * 7))[0] == 0  # NaN: COM_TKO_ALT

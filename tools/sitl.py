@@ -45,6 +45,7 @@ from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
 from tools.goals import Outcome
+from tools.kernels import warm_kernels
 from tools.metrics import ErrorLog, cell_text, format_table
 from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
@@ -56,6 +57,7 @@ __all__ = ["RunSpec", "comparison_table", "main", "run_inproc", "setpoint", "sum
 
 OFFBOARD_RATE_HZ = 50.0
 PARAM_DIR = Path(__file__).resolve().parent / "params"
+_COMPILE_NOTE_S = 0.5  # compiling longer than this before a run is said beside its RTF
 
 
 def load_param_file(firmware: Firmware, path: Path) -> None:
@@ -124,6 +126,7 @@ def run_inproc(
     failsafe: str | None = None  # the first failsafe of the flight, if any
     failsafe_at: float | None = None  # s
     lost: str | None = None  # why the simulated vehicle was lost, if it was
+    compile_s = warm_kernels(nominal, firmware.params.config, config)  # not timed
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
     # period before t = 0), the vehicle armed and in offboard as a ground script leaves it.
@@ -168,6 +171,7 @@ def run_inproc(
     outcome = Outcome(failsafe, lost, failsafe_at_s=failsafe_at)
     metrics = run_metrics(spec, scenario, config, log, outcome, (duration, wall), {
         "mode": "inproc",
+        "compile_s": compile_s,
         "scored_from_s": score_start,
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
         "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
@@ -419,6 +423,11 @@ def _fly(spec: RunSpec, args: argparse.Namespace, out_root: Path) -> dict | None
         f"{spec.controller}, δ = {spec.mass_error:+.1f}, seed {spec.seed} — "
         f"real-time factor {metrics['real_time_factor']:.1f}×"
     )
+    if metrics.get("compile_s", 0.0) > _COMPILE_NOTE_S:
+        title += (
+            f" (numba compiled the kernels for {metrics['compile_s']:.1f} s "
+            "first: not counted; the next runs load them from the cache)"
+        )
     print(format_table(title, metrics))
     print(f"  → {out}/metrics.json\n")
     return metrics

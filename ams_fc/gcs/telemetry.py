@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common import geodesy
 from ams_common.rotations import quaternion_from_rotation, rotation_from_euler
+from ams_fc.boot import AUTOPILOT, VEHICLE_TYPE
 from ams_fc.commander import FlightMode
 from ams_fc.gcs.adaptation import adaptive_estimates
 from ams_fc.gcs.context import GroundContext, GroundLink, Message, clamp_int
@@ -168,8 +169,8 @@ class Telemetry:
         if c.failsafe is not None or self.ctx.plant_link_critical:
             status = mavlink.MAV_STATE_CRITICAL
         return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
+            VEHICLE_TYPE,
+            AUTOPILOT,
             base,
             c.mode.px4_custom_mode,
             status,
