@@ -65,6 +65,9 @@ class CampaignConfig:
     mass_error_range: tuple[float, float] = (-0.2, 0.2)  # the paper's 20 % uncertainty
     wind_range: tuple[float, float] = (1.0, 1.0)  # the scenario's disturbance as written
     params: tuple[ParamRange, ...] = ()
+    # True: run k flies plant seed `seed + k` (a sweep of seeds S0, S0 + 1, …) instead of
+    # a seed drawn from (seed, k); the other draws are unchanged.
+    seed_sweep: bool = False
 
     def to_json(self) -> dict:
         return json.loads(json.dumps(asdict(self)))  # tuples as lists, as read back
@@ -72,8 +75,9 @@ class CampaignConfig:
     def task(self, index: int) -> RunTask:
         """Run ``index``: a pure function of the configuration and the index."""
         rng = np.random.default_rng([self.seed, index])
+        drawn = int(rng.integers(_SEED_SPACE))  # drawn either way: the other draws stay put
         sample: dict = {
-            "seed": int(rng.integers(_SEED_SPACE)),
+            "seed": self.seed + index if self.seed_sweep else drawn,
             "mass_error": float(rng.uniform(*self.mass_error_range)),
             "wind_scale": float(rng.uniform(*self.wind_range)),
         }
@@ -206,6 +210,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--controller", choices=["adaptive", "baseline"], default="adaptive")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="campaign seed S0")
+    p.add_argument(
+        "--seed-sweep", action="store_true",
+        help="run k flies plant seed S0 + k (e.g. seeds 0-4: --seed 0 --runs 5 --seed-sweep)",
+    )  # fmt: skip
     p.add_argument("--no-figures", action="store_true")
     a = p.parse_args(argv)
     try:
@@ -231,8 +239,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     except ValueError as err:
         p.error(str(err))
     a.config = CampaignConfig(
-        a.scenario, a.seed, a.fidelity, a.controller, a.duration, mass, wind, params
-    )
+        a.scenario, a.seed, a.fidelity, a.controller, a.duration, mass, wind, params,
+        a.seed_sweep,
+    )  # fmt: skip
     return a
 
 

@@ -25,12 +25,20 @@ KINDS = ("rms", "max")
 
 
 def summarise(records: list[dict]) -> dict:
-    """{"runs", "failed": [(index, error)], kind: {cell: {p50, p95, max}}}."""
-    flown = [r["metrics"] for r in records if "metrics" in r]
+    """{"runs", "finished", "outcomes", "failed": [(index, error)], "goal",
+    kind: {cell: {p50, p95, max}}}: the statistics are over the runs flown to the end (a
+    run that ended in a failsafe or lost the vehicle has no cells: tools/goals.py)."""
+    finished = [r["metrics"] for r in records if "metrics" in r]
+    flown = [m for m in finished if m.get("outcome", "flown") == "flown"]
     summary: dict = {
         "runs": len(records),
-        "finished": len(flown),
+        "finished": len(finished),
+        "outcomes": {
+            kind: sum(m.get("outcome", "flown") == kind for m in finished)
+            for kind in ("flown", "failsafe", "lost")
+        },
         "failed": [{"index": r["index"], "error": r["error"]} for r in records if "error" in r],
+        "goal": finished[0]["goal"]["rms"] if finished and "goal" in finished[0] else {},
     }
     for kind in KINDS:
         summary[kind] = {}
@@ -52,19 +60,29 @@ def summarise(records: list[dict]) -> dict:
 
 def _markdown(summary: dict, scenario: Scenario) -> str:
     paper = scenario.paper
+    counts = summary["outcomes"]
+    goal = summary["goal"]
     lines = [
-        f"scenario {scenario.name}: {summary['finished']} of {summary['runs']} runs finished "
-        "(m, deg; paper = the paper's table)",
+        f"scenario {scenario.name}: {summary['finished']} of {summary['runs']} runs finished — "
+        f"{counts['flown']} flown to the end, {counts['failsafe']} failsafe, "
+        f"{counts['lost']} lost (m, deg; goal = the run's RMS goal, ✓ where every flown run "
+        "meets it; paper = the paper's table)",
         "",
         "| cell | " + " | ".join(f"{k} {s}" for k in KINDS for s in STATISTICS)
-        + " | paper rms | paper max |",
-        "|---|" + "---:|" * (len(KINDS) * len(STATISTICS) + 2),
+        + " | rms goal | paper rms | paper max |",
+        "|---|" + "---:|" * (len(KINDS) * len(STATISTICS) + 3),
     ]  # fmt: skip
     for cell in CELLS:
         values = [summary[k][cell][s] for k in KINDS for s in STATISTICS]
         refs = [getattr(paper, k).get(cell) if paper else None for k in KINDS]
+        target = goal.get(cell)
+        if target is None:
+            goal_text = "—"
+        else:
+            met = counts["flown"] == summary["runs"] and summary["rms"][cell]["max"] <= target
+            goal_text = f"{target:.3f} {'✓' if met else '✗'}"
         lines.append(
-            f"| {cell} | " + " | ".join(f"{v:.4f}" for v in values) + " | "
+            f"| {cell} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {goal_text} | "
             + " | ".join("—" if r is None else f"{r:.3f}" for r in refs) + " |"
         )  # fmt: skip
     for f in summary["failed"]:
@@ -82,7 +100,10 @@ def _write_csv(summary: dict, path: Path) -> None:
 
 def _plot(records: list[dict], scenario: Scenario, kind: str, path: Path) -> None:
     """One histogram per cell, with p50 and p95 and, where it has one, the paper's value."""
-    flown = [r["metrics"] for r in records if "metrics" in r]
+    flown = [
+        r["metrics"] for r in records
+        if "metrics" in r and r["metrics"].get("outcome", "flown") == "flown"
+    ]  # fmt: skip
     paper = getattr(scenario.paper, kind, {}) if scenario.paper else {}
     fig, axes = plt.subplots(3, 4, figsize=(14, 9))
     for ax, cell in zip(axes.flat, CELLS, strict=False):

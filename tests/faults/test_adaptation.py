@@ -25,6 +25,7 @@ from tools.run_spec import RunSpec
 from tools.sitl import run_inproc
 
 STRESS_S = float(os.environ.get("AMS_STRESS_S", "60"))
+STRESS_WIND = 3.0  # × the scored disturbance ranges (see the stress test)
 SAMPLE_EVERY = 100  # steps (0.1 s)
 
 
@@ -62,8 +63,8 @@ class _Watch:
 
 @fault(
     "AMS_STRESS_S (600 in the fault report, 60 in the suite) simulated seconds of "
-    "scenario I, firmware fidelity: persistent random force/torque disturbance, sensor "
-    "noise, yaw saturation",
+    "scenario I, firmware fidelity: persistent random force/torque disturbance (the scored "
+    "one ×3, yaw up to the rotors' authority), sensor noise, yaw saturation",
     "survived",
     "every MRAC and inner-loop estimate finite and inside its projection set at every "
     "sample, saturation present, the late error no larger than the early one, no failsafe",
@@ -71,8 +72,10 @@ class _Watch:
 def test_every_adaptive_estimate_stays_bounded_under_persistent_stress() -> None:
     watch = _Watch()
     config = FirmwareConfig()
-    metrics, _ = run_inproc(RunSpec("I", "firmware", -0.2, duration=STRESS_S), config,
-                              observer=watch)  # fmt: skip
+    # The scored disturbance ×3 (STRESS_WIND): yaw ±0.47 N m, the rotors' whole yaw authority,
+    # so the mixer saturates for a good part of the flight.
+    spec = RunSpec("I", "firmware", -0.2, duration=STRESS_S, wind_scale=STRESS_WIND)
+    metrics, _ = run_inproc(spec, config, observer=watch)
     for name in watch.rows:
         assert np.all(np.isfinite(watch.array(name))), name
     # Projection sets (ams_fc.control.mrac, inner_adaptive): the laws promise them.
@@ -107,16 +110,17 @@ def _nominal():
 
 
 @fault(
-    "MRAC adaptation gains Γ_x = Γ_r = 1e5 (×5000: a misconfiguration that makes the "
-    "adaptive loop diverge)",
+    "MRAC adaptation gains Γ_x = Γ_r = 3e4 (×1500) with the projection box opened 50×: a "
+    "misconfiguration that makes the adaptive loop diverge (inside the default box the "
+    "laws stay bounded even at 1e7)",
     "failed_safe",
     "the divergence failsafe fires within 1.5 s (tilt beyond 60° for 0.3 s) and "
     "terminates; nothing in the firmware becomes NaN",
 )
-@pytest.mark.parametrize("gain", [1e5])
+@pytest.mark.parametrize("gain", [3e4])
 def test_a_diverging_adaptive_loop_triggers_the_divergence_failsafe(gain: float) -> None:
     config = FirmwareConfig(
-        mrac=MracConfig(Gamma_x=gain, Gamma_r=gain),
+        mrac=MracConfig(Gamma_x=gain, Gamma_r=gain, gain_radius=50.0),
         failsafe=FailsafeConfig(div_action="terminate"),
     )
     watch = _Watch()
