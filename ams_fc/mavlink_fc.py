@@ -84,7 +84,7 @@ from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.signing import SigningPolicy, load_key
 from mavlink_bridge.tlog import TlogWriter
-from mavlink_bridge.transport import PeerPolicy, UdpEndpoint
+from mavlink_bridge.transport import PeerPolicy, UdpEndpoint, fast_crc_active
 
 __all__ = ["FcProcess", "GroundSpec", "Options", "PlantInput", "build_firmware", "main"]
 
@@ -883,6 +883,7 @@ class FcProcess:
             "firmware_exceptions": self.firmware_exceptions,
             "output_faults": self.output_faults,
             "wall_clock_steps": self.wall_clock_steps,
+            "fast_crc": fast_crc_active(),  # pymavlink's C CRC (not its Python fallback)
             "armed": fw.commander.armed,
             "mode": fw.commander.mode.name,
             "counters": counter_values(self.protocol.counter_sources()),
@@ -931,6 +932,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"ams-fc: error: {err}", file=sys.stderr)
         return 2
+    if not fast_crc_active():
+        print("ams-fc: warning: pymavlink's C CRC (fastcrc) is missing", file=sys.stderr)
     if options.realtime:
         print(f"ams-fc: {request_fifo_priority()}", file=sys.stderr, flush=True)
     try:  # before serving: a real-time plant must not meet the kernels' first-call stall

@@ -1,11 +1,13 @@
 """MAVLink 2 over UDP: one socket, one parser, counted errors, PX4's peer rules.
 
 A :class:`UdpEndpoint` owns a bound UDP socket and sends every message in a datagram of
-its own (as PX4 does), packed as MAVLink 2 with the endpoint's system and component id and
-its own sequence counter. Receiving is non-blocking with a timeout and never raises on
-bad input: every datagram is parsed on its own (UDP keeps datagram boundaries, so a torn
-frame cannot swallow the next datagram) and whatever is not a valid message of the common
-dialect is counted in :class:`LinkStats` by reason and dropped.
+its own (as PX4 does) — or, with :meth:`UdpEndpoint.send_many`, what falls due at one
+instant in one datagram — packed as MAVLink 2 with the endpoint's system and component id
+and its own sequence counter. Receiving is non-blocking with a timeout and never raises on
+bad input: every datagram is parsed on its own and whole (``MAVLink.parse_buffer``; UDP
+keeps datagram boundaries, so a torn frame cannot swallow the next datagram) and whatever
+is not a valid message of the common dialect is counted in :class:`LinkStats` by reason
+and dropped.
 
 Who is answered (``peer_policy``):
 
@@ -39,7 +41,7 @@ import dataclasses
 import select
 import socket
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -58,6 +60,7 @@ __all__ = [
     "PeerPolicy",
     "RateBudget",
     "UdpEndpoint",
+    "fast_crc_active",
     "free_udp_ports",
 ]
 
@@ -67,6 +70,18 @@ Address = tuple[str, int]
 _MAX_DATAGRAM = 65_535
 _RCVBUF_BYTES = 1 << 20  # room for bursts: a lockstep peer that fell behind catches up
 _DRAIN_LIMIT = 1_000  # datagrams per recv() call at most, so one call cannot starve a loop
+
+
+def fast_crc_active() -> bool:
+    """Whether pymavlink computes the X.25 CRC with fastcrc's C code.
+
+    pymavlink picks ``_x25crc_fast`` at import when ``import fastcrc`` succeeds and falls
+    back, silently, to a byte-by-byte Python loop otherwise — a few times the cost of every
+    frame packed and parsed. Each process reports this in its stats (and warns at start).
+    """
+    return getattr(mavlink, "mcrf4xx", None) is not None and mavlink.x25crc is getattr(
+        mavlink, "_x25crc_fast", None
+    )
 
 
 def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
@@ -306,25 +321,38 @@ class UdpEndpoint:
         raising when there is nobody to send to yet or the OS refuses: a link that is down
         must not bring a process down.
         """
+        return self.send_many((message,))
+
+    def send_many(self, messages: Sequence[mavlink.MAVLink_message]) -> bool:
+        """Pack ``messages`` (each with its own sequence number) into ONE datagram and send
+        it: what falls due at one instant costs one system call on each side instead of
+        one per message. The receiver parses a datagram whole (:meth:`_parse`), so it sees
+        the same messages in the same order; a lost datagram loses all of them. Counted
+        and refused like :meth:`send`.
+        """
         signing = self._packer.signing
         if signing.sign_outgoing:
             # pymavlink only counts the timestamp up per frame; keep it on the wall clock so
             # that a receiver's "new stream at most a minute old" rule holds after hours.
             signing.timestamp = max(signing.timestamp, mavlink_timestamp(time.time()))
-        data = message.pack(self._packer)
-        self._packer.seq = (self._packer.seq + 1) % 256
+        frames: list[bytes] = []
+        for message in messages:
+            frames.append(message.pack(self._packer))
+            self._packer.seq = (self._packer.seq + 1) % 256
         if self._peer is None:
-            self.stats.unsent_no_peer += 1
+            self.stats.unsent_no_peer += len(frames)
             return False
+        data = b"".join(frames)
         try:
             self._sock.sendto(data, self._peer)
         except OSError:
             self.stats.socket_errors += 1
             return False
-        self.stats.messages_sent += 1
+        self.stats.messages_sent += len(frames)
         self.stats.bytes_sent += len(data)
         if self._tlog is not None:
-            self._tlog.write(message)
+            for message in messages:
+                self._tlog.write(message)
         return True
 
     # -- receiving ----------------------------------------------------------------------------
@@ -414,13 +442,8 @@ class UdpEndpoint:
     def _parse(self, data: bytes) -> int:
         """Parse one datagram; return how many authenticated valid messages it held."""
         parser = self._parser
-        chunk: bytes = data
         valid = 0
-        while True:
-            m = parser.parse_char(chunk)
-            chunk = b""
-            if m is None:
-                break
+        for m in parser.parse_buffer(data) or ():  # the whole datagram: one call
             valid += self._classify(m)
         if parser.buf_len() > 0:
             # The datagram ended inside a frame. UDP will not deliver the rest, so the

@@ -5,9 +5,10 @@ MAVLink 2/UDP, the way PX4 SITL's simulators drive PX4 (docs/plant_process.md).
               [--start hover|landed] [--position X,Y[,Z]] [--zeta[-rad] Z1,Z2]
               [--payload-mass KG [--payload-time S]] [--duration S] [--realtime]
               [--wait-for-fc] [--truth-log FILE] [--truth-rate HZ] [--timeout S]
-              [--resends N] [--connect-timeout S]
+              [--resends N] [--connect-timeout S] [--exchange-rate HZ]
 
-One physics step at simulated time t (1 kHz by default):
+One exchange at simulated time t, every exchange period (the IMU's, 2 ms by default;
+``--exchange-rate``; sim_plant/exchange.py), then the physics steps (1 kHz) up to the next:
 
 1. send what fell due at t, each stamped t: ATT_POS_MOCAP, HIL_GPS, the ``ARM_ENC``
    DEBUG_FLOAT_ARRAY, the ground truth HIL_STATE_QUATERNION (50 Hz), and then *always*
@@ -15,8 +16,10 @@ One physics step at simulated time t (1 kHz by default):
    it comes last because it is the time beacon the FC advances its clock to;
 2. wait for the FC's HIL_ACTUATOR_CONTROLS for t (lockstep; resend the HIL_SENSOR after
    ``--timeout`` of silence, give up after ``--resends``);
-3. apply the payload events due at t, log truth and command, step the physics under the
-   command (held over the step) to t + dt.
+3. for every physics step up to the next exchange: apply the payload events due, log
+   truth and command, step the physics under the command (held, as the in-process run
+   holds the mixer's output between inner-loop runs). Every sensor and the truth period
+   are multiples of the exchange period (checked), so nothing falls due in between.
 
 Before the first answer arrives the plant runs free on the wall clock, holding the
 initial rotor speeds (PX4's simulators do not wait for an FC that is not there yet);
@@ -46,6 +49,7 @@ from array import array
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from types import FrameType
 from typing import Any, NoReturn
@@ -59,9 +63,10 @@ from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.geodesy import local_to_geodetic
-from mavlink_bridge.transport import LinkStats, UdpEndpoint
+from mavlink_bridge.transport import LinkStats, UdpEndpoint, fast_crc_active
 from sim_plant.commands import RotorCommand
 from sim_plant.config import PlantConfig, load_config
+from sim_plant.exchange import exchange_period_us
 from sim_plant.faults import SENSOR_KINDS, SensorFault, without_faulty
 from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import (
@@ -102,8 +107,10 @@ _US = 1_000_000
 # ---------------------------------------------------------------------------------------------
 
 #: One record per physics step: the state at the step's start time and the command held
-#: over the step. ``answered`` is False while the command is held (free run before the
-#: first answer, a rejected answer, a realtime step without news).
+#: over the step. ``answered``: in lockstep, the command is the FC's answer to the latest
+#: exchange (the steps between two exchanges hold it, and are answered with it); False
+#: while the command is held otherwise (free run before the first answer, a rejected
+#: answer, a realtime step without news).
 TRUTH_DTYPE = np.dtype(
     [
         ("t_us", "<i8"),  # µs, simulated time at the start of the step
@@ -112,7 +119,7 @@ TRUTH_DTYPE = np.dtype(
         ("rotor_speeds", "<f8", (4,)),  # rad/s, the rotors' actual speeds (PX4 order)
         ("cmd_rotor_speeds", "<f8", (4,)),  # rad/s, commanded over [t, t + dt)
         ("cmd_joint_torques", "<f8", (2,)),  # N m, commanded over [t, t + dt)
-        ("answered", "?"),  # the command is a fresh FC answer for this step
+        ("answered", "?"),  # the command answers this step's exchange (see above)
     ]
 )
 
@@ -169,6 +176,7 @@ class ProcessOptions:
     connect_timeout_s: float = 30.0  # wall seconds to wait for the first answer at all
     wait_for_fc: bool = False  # no free run: hold t = 0 until an FC answers (deterministic)
     truth_rate_hz: float = 50.0  # HIL_STATE_QUATERNION rate
+    exchange_rate_hz: float | None = None  # lockstep exchanges per simulated s; None: IMU rate
     sensor_faults: tuple[SensorFault, ...] = ()  # sensors stopped in a time window
 
     def __post_init__(self) -> None:
@@ -182,6 +190,8 @@ class ProcessOptions:
         positive("timeout_s", 3600.0)
         positive("connect_timeout_s", 1e6)
         positive("truth_rate_hz", 1e6)
+        if self.exchange_rate_hz is not None:
+            positive("exchange_rate_hz", 1e6)
         if isinstance(self.max_resends, bool) or not (
             isinstance(self.max_resends, int) and 0 <= self.max_resends <= 1000
         ):
@@ -203,6 +213,10 @@ class ProcessStats:
     resends: int = 0  # HIL_SENSOR sent again after a lockstep timeout
     ignored_messages: int = 0  # other message types from the FC
     unencodable: int = 0  # samples the codecs refused (a value beyond the wire's range)
+    # From the FC's first answer to the end (the start-up and the wait for an FC apart):
+    # simulated and wall seconds, whose ratio is the exchange's real-time factor.
+    answered_sim_s: float = 0.0
+    answered_wall_s: float = 0.0
     lateness_us: array = dataclasses.field(default_factory=lambda: array("d"))  # realtime
 
     def lateness(self) -> dict[str, float]:
@@ -282,14 +296,11 @@ class PlantProcess:
         self.initial_state = initial_state
         self.events = sorted(events, key=lambda e: e.t_us)
         self.truth_log: TruthLog | None = None
-        dt_us = config.sim.dt_us
-        period = _US / self.options.truth_rate_hz
-        if period != round(period) or round(period) % dt_us:
-            raise ValueError(
-                f"truth_rate_hz: the period must be a whole multiple of the physics step "
-                f"({dt_us} µs), got {period:g} µs"
-            )
-        self._truth_period_us = round(period)
+        rates = {name: c.rate_hz for name, c in config.sensors.configs().items()}
+        self._exchange_us = exchange_period_us(
+            config.sim.dt_us, rates, self.options.truth_rate_hz, self.options.exchange_rate_hz
+        )
+        self._truth_period_us = round(_US / self.options.truth_rate_hz)
         self.plant = Plant(config)
         vehicle = config.vehicle
         self._omega_max = vehicle.rotors.omega_max
@@ -304,6 +315,22 @@ class PlantProcess:
         self._stop_signal: int | None = None
         self._wall0 = 0.0  # monotonic start of run(): the connect timeout counts from here
         self._newest_answer_us = -1  # paced steps: time_usec of the newest command applied
+        self._answered_from: tuple[int, float] | None = None  # (t_us, monotonic s) 1st answer
+
+    def _mark_start(self, t_us: int) -> None:
+        """The FC answered for the first time at ``t_us``: the exchange runs from here."""
+        self._answered_from = (t_us, time.monotonic())
+
+    def warm_up(self) -> float:
+        """Load the compiled kernels (numba caches) with one step of a scratch plant, so
+        that the run's first step is not the stall — a free run or a real-time plant would
+        spend it on the wall clock. Returns the wall seconds spent."""
+        wall = time.monotonic()
+        scratch = Plant(self.config)
+        scratch.reset(self.initial_state)
+        scratch.step(RotorCommand(self.initial_state.rotor_speeds, np.zeros(2)))
+        scratch.truth()
+        return time.monotonic() - wall
 
     def request_stop(self, signum: int) -> None:
         """Ask the loop to end at its next check (safe to call from a signal handler)."""
@@ -342,6 +369,10 @@ class PlantProcess:
             if truth_log is not None:
                 truth_log.flush()  # everything stepped is on disk, however the run ended
         wall = time.monotonic() - self._wall0
+        if self._answered_from is not None:
+            t0_us, wall0 = self._answered_from
+            self.stats.answered_sim_s = (self.plant.t_us - t0_us) * 1e-6
+            self.stats.answered_wall_s = time.monotonic() - wall0
         return RunResult(code, status, reason, self.plant.t_us * 1e-6, wall)
 
     def _loop(self, link: UdpEndpoint) -> None:
@@ -356,19 +387,30 @@ class PlantProcess:
         started = False  # has an FC answered yet?
         lockstep = False  # from the first answer on, unless realtime
         pace0 = time.monotonic()  # wall-clock origin of the paced steps: step k at pace0 + k dt
+        exchange_us = self._exchange_us
+        answered = False  # lockstep: the held command answers the latest exchange
         k = 0
         while steps is None or k < steps:
             t_us = plant.t_us
             if opts.realtime:
                 stats.lateness_us.append(max(0.0, time.monotonic() - pace0 - k * dt_s) * 1e6)
-            if opts.sensor_faults:
-                samples = without_faulty(samples, opts.sensor_faults, t_us)
-            sent = self._send_step(link, t_us, samples)
-            if lockstep:
+            exchange = t_us % exchange_us == 0
+            if exchange:
+                if opts.sensor_faults:
+                    samples = without_faulty(samples, opts.sensor_faults, t_us)
+                sent = self._send_step(link, t_us, samples)
+            # Between exchanges nothing falls due (exchange_period_us checks it): the
+            # lockstep step holds the command, a paced step still waits for its wall time.
+            if lockstep and not exchange:
+                answer = None
+            elif lockstep:
                 answer = self._await_answer(link, t_us, sent)
+                answered = answer is not None
             elif opts.wait_for_fc and not started:
                 answer = self._await_answer(link, t_us, sent, first=True)
                 started, lockstep = True, not opts.realtime
+                self._mark_start(t_us)
+                answered = answer is not None
                 pace0 = time.monotonic() - dt_s  # a realtime clock starts with the FC: step 1 now
             else:
                 answer = self._paced_wait(
@@ -376,23 +418,26 @@ class PlantProcess:
                 )
                 if not started and answer is not None:
                     started, lockstep = True, not opts.realtime
+                    self._mark_start(t_us)
                 elif not started:
                     if time.monotonic() - self._wall0 > opts.connect_timeout_s:
                         raise NoControllerError(self._nobody_answered(link, t_us))
                     stats.free_run_steps += 1
+                answered = answer is not None
             if answer is not None:
                 command = answer
             while events and events[0].t_us <= t_us:
                 plant.set_vehicle(plant.config.vehicle.with_payload(events.popleft().mass))
             if log is not None:
-                log.append_step(t_us, plant.state, command, answer is not None)
+                log.append_step(t_us, plant.state, command, answered)
             samples = plant.step(command)
             stats.steps += 1
             k += 1
 
     # -- sending ----------------------------------------------------------------------------
     def _send_step(self, link: UdpEndpoint, t_us: int, samples: list[Sample]) -> list[Any]:
-        """Send what is due at ``t_us``, HIL_SENSOR last; return the messages sent."""
+        """Send what is due at ``t_us`` in one datagram, HIL_SENSOR last; return the
+        messages sent (one system call per exchange: the FC parses a datagram whole)."""
         hil: dict[str, Any] = {}
         sent: list[Any] = []
         for s in samples:
@@ -405,31 +450,26 @@ class PlantProcess:
                 hil["pressure_alt_m"] = s.altitude_m
                 hil["temperature_c"] = s.temperature_c
             elif isinstance(s, MocapSample):
-                sent += self._send(link, self._encode_mocap, s)
+                sent.append(self._encode(self._encode_mocap, s))
             elif isinstance(s, GpsSample):
-                sent += self._send(link, self._encode_gps, s)
+                sent.append(self._encode(self._encode_gps, s))
             elif isinstance(s, EncoderSample):
-                sent += self._send(link, mm.encode_arm_encoders, s.t_us, s.angles)
+                sent.append(self._encode(mm.encode_arm_encoders, s.t_us, s.angles))
         if t_us % self._truth_period_us == 0:
-            sent += self._send(link, self._encode_truth, t_us)
-        sensor = self._encode(lambda: mm.encode_hil_sensor(t_us, **hil))
+            sent.append(self._encode(self._encode_truth, t_us))
+        sensor = self._encode(partial(mm.encode_hil_sensor, t_us, **hil))
         if sensor is None:
             sensor = mm.encode_hil_sensor(t_us)  # the time beacon must go out regardless
-        link.send(sensor)
-        return [*sent, sensor]
+        sent = [m for m in sent if m is not None]
+        sent.append(sensor)
+        link.send_many(sent)
+        return sent
 
-    def _send(self, link: UdpEndpoint, encoder: Callable[..., Any], *args: Any) -> list[Any]:
-        """Encode and send one message; ``[message]``, or ``[]`` if a codec refused it."""
-        message = self._encode(lambda: encoder(*args))
-        if message is None:
-            return []
-        link.send(message)
-        return [message]
-
-    def _encode(self, build: Callable[[], Any]) -> Any:
-        """``build()``, or ``None`` (counted, reported once per field) if a codec refuses."""
+    def _encode(self, encoder: Callable[..., Any], *args: Any) -> Any:
+        """``encoder(*args)``, or ``None`` (counted, reported once per field) if a codec
+        refuses the value."""
         try:
-            return build()
+            return encoder(*args)
         except FieldError as err:
             self.stats.unencodable += 1
             self._warn_once(f"encode:{err.field}", f"not sent (counted from now on): {err}")
@@ -530,8 +570,7 @@ class PlantProcess:
                     raise LinkLostError(
                         self._stopped_answering(t_us, resends, stats.stale_answers - stale_before)
                     )
-                for message in sent if first else sent[-1:]:
-                    link.send(message)
+                link.send_many(sent if first else sent[-1:])
                 resends += 1
                 stats.resends += 1
                 deadline = now + interval
@@ -764,6 +803,13 @@ def _parser() -> _Parser:
         help="HIL_STATE_QUATERNION rate (default %(default)g)",
     )
     a(
+        "--exchange-rate",
+        type=_number(0.0, 1e6),
+        metavar="HZ",
+        help="lockstep exchanges per simulated second (default: the IMU rate, 500 Hz); "
+        "every sensor rate and --truth-rate must divide it",
+    )
+    a(
         "--timeout",
         type=_number(0.0, 3600.0),
         default=2.0,
@@ -843,12 +889,14 @@ def _setup(args: argparse.Namespace) -> _Setup:
         connect_timeout_s=args.connect_timeout,
         wait_for_fc=args.wait_for_fc,
         truth_rate_hz=args.truth_rate,
+        exchange_rate_hz=args.exchange_rate,
         sensor_faults=tuple(SensorFault.parse(text) for text in args.sensor_fault or ()),
     )
     try:
         process = PlantProcess(config, state, events, options)
-    except ValueError as err:  # the truth rate is the option checked against the config
-        raise ValueError(str(err).replace("truth_rate_hz:", "--truth-rate:", 1)) from None
+    except ValueError as err:  # the rates checked against the config
+        text = str(err).replace("truth_rate_hz:", "--truth-rate:", 1)
+        raise ValueError(text.replace("exchange_rate_hz:", "--exchange-rate:", 1)) from None
     mode = "realtime" if args.realtime else "lockstep"
     description = (
         f"{where}, sensors {', '.join(config.sensors.configs())}, seed {config.sim.seed}, "
@@ -888,8 +936,11 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error(f"--truth-log: {err.strerror or err}: {args.truth_log}")
         _install_stop_handlers(process)
         print(f"ams-plant: {setup.description}", flush=True)
+        if not fast_crc_active():
+            print("ams-plant: warning: pymavlink's C CRC (fastcrc) is missing", file=sys.stderr)
         if process.options.realtime:
             print(f"ams-plant: {request_fifo_priority()}", flush=True)
+        process.warm_up()
         freeze_heap()  # no full-collection pauses over the start-up's objects
         link = stack.enter_context(
             UdpEndpoint.client(*setup.fc, system_id=SYSTEM_ID, component_id=COMPONENT_ID)
@@ -914,6 +965,7 @@ def write_stats(path: Path, result: RunResult, stats: ProcessStats, link: LinkSt
         "sim_time_s": result.sim_time_s,
         "wall_time_s": result.wall_time_s,
         "cpu_s": time.process_time(),  # this process's CPU, start-up included
+        "fast_crc": fast_crc_active(),  # pymavlink's C CRC (not its Python fallback)
         "process": stats.as_dict(),
         "link": link.as_dict(),
     }

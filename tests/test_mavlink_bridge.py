@@ -31,7 +31,7 @@ from mavlink_bridge import frames, geodesy
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.tlog import TlogWriter
-from mavlink_bridge.transport import UdpEndpoint
+from mavlink_bridge.transport import UdpEndpoint, fast_crc_active
 from tests.helpers import rot_x, rot_y, rot_z
 
 PROPERTY = settings(derandomize=True, max_examples=200, deadline=None)
@@ -679,6 +679,40 @@ def test_udp_round_trip_with_first_sender_rule():
         assert fc.stats.messages_received == 20 and fc.stats.lost_messages == 0
         assert plant.stats.messages_received == 20 and plant.stats.receive_errors == 0
     assert fc.closed and plant.closed and intruder.closed
+
+
+def test_send_many_is_one_datagram_of_every_message_in_order():
+    with (
+        UdpEndpoint.server(0, host="127.0.0.1") as fc,
+        UdpEndpoint.client("127.0.0.1", fc.local_address[1], component_id=51) as plant,
+    ):
+        batch = [
+            mm.encode_arm_encoders(2000, [0.1, -0.2]),
+            mm.encode_att_pos_mocap(2000, [1.0, 2.0, 3.0], [1.0, 0.0, 0.0, 0.0]),
+            mm.encode_hil_sensor(2000, accel=[0, 0, G], gyro=[0, 0, 0]),
+        ]
+        assert plant.send_many(batch)
+        assert plant.stats.messages_sent == 3
+        assert fc.wait_for("HIL_SENSOR", TIMEOUT) is not None
+        rest = fc.recv(0.0)
+        assert [m.get_type() for m in rest] == ["DEBUG_FLOAT_ARRAY", "ATT_POS_MOCAP"]
+        # One datagram, three frames, consecutive sequence numbers: nothing counted lost.
+        assert fc.stats.datagrams_received == 1 and fc.stats.messages_received == 3
+        assert fc.stats.lost_messages == 0 and fc.stats.receive_errors == 0
+        assert plant.stats.bytes_sent == fc.stats.bytes_received
+
+
+def test_pymavlink_uses_its_c_crc_in_this_and_a_fresh_process(monkeypatch):
+    # pymavlink selects _x25crc_fast at import when fastcrc imports, else a Python loop.
+    assert fast_crc_active()
+    child = subprocess.run(
+        [sys.executable, "-c", "from mavlink_bridge.transport import fast_crc_active as f; "
+         "raise SystemExit(0 if f() else 1)"],
+        timeout=60,
+    )  # fmt: skip
+    assert child.returncode == 0, "a process started like ams-fc/ams-plant lacks fastcrc"
+    monkeypatch.setattr(mavlink, "x25crc", mavlink._x25crc_slow)  # the fallback is detected
+    assert not fast_crc_active()
 
 
 def test_udp_latest_policy_and_wait_for_keeps_other_messages():

@@ -36,6 +36,7 @@ VEHICLE = VehicleParams()
 HOVER = VEHICLE.hover_rotor_speed()
 IMU = mm.HIL_SENSOR_ACCEL | mm.HIL_SENSOR_GYRO
 DT_US = 1000
+EXCHANGE_US = 2000  # the lockstep exchange runs at the IMU rate, 500 Hz (architecture.md)
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Policy: (index of the HIL_SENSOR among those received, its time_usec) → delay of the
@@ -160,12 +161,13 @@ def test_lockstep_run_schedule_order_hover_and_truth_log(
     line = summary(proc.stdout)
     assert f"done: {steps} steps" in line and "resends 0" in line and "stale 0" in line
 
-    # One HIL_SENSOR per step, 1000 µs apart, IMU groups every second step (500 Hz).
+    # One HIL_SENSOR per exchange (the IMU rate: 2000 µs apart), each with the IMU group;
+    # the truth log below still has every 1 ms physics step.
     sensors = fc.of("HIL_SENSOR")
     times = [r.t_us for r in sensors]
-    assert times == list(range(0, steps * DT_US, DT_US))
+    assert times == list(range(0, steps * DT_US, EXCHANGE_US))
     for r in sensors:
-        assert r.msg.fields_updated == (IMU if r.t_us % 2000 == 0 else 0), r.t_us
+        assert r.msg.fields_updated == IMU, r.t_us
         assert r.msg.id == 0
     # Mocap 100 Hz, encoders 500 Hz, truth 50 Hz; no outdoor sensors in the lab profile.
     assert [r.t_us for r in fc.of("ATT_POS_MOCAP")] == list(range(0, steps * DT_US, 10_000))
@@ -174,11 +176,13 @@ def test_lockstep_run_schedule_order_hover_and_truth_log(
     assert [r.t_us for r in truth] == list(range(0, steps * DT_US, 20_000))
     assert not fc.of("HIL_GPS")
 
-    # Order: everything stamped t comes after HIL_SENSOR(t − dt) and before HIL_SENSOR(t).
+    # Order: everything stamped t comes after the previous exchange's HIL_SENSOR and
+    # before HIL_SENSOR(t).
     index_of_sensor = {r.t_us: i for i, r in enumerate(fc.received) if r.kind == "HIL_SENSOR"}
     for i, r in enumerate(fc.received):
         if r.kind != "HIL_SENSOR":
-            assert index_of_sensor.get(r.t_us - DT_US, -1) < i < index_of_sensor[r.t_us], r
+            before = index_of_sensor.get(r.t_us - EXCHANGE_US, -1)
+            assert before < i < index_of_sensor[r.t_us], r
 
     # The vehicle hovers: truth over the wire (HIL_STATE_QUATERNION) stays at the start.
     for r in truth:
@@ -209,7 +213,7 @@ def test_outdoor_profile_fills_mag_and_baro_groups_and_sends_gps(
     assert proc.returncode == 0, proc.stderr
     for r in fc.of("HIL_SENSOR"):
         t = r.t_us
-        want = (IMU if t % 2000 == 0 else 0) | (mm.HIL_SENSOR_MAG if t % 10_000 == 0 else 0)
+        want = IMU | (mm.HIL_SENSOR_MAG if t % 10_000 == 0 else 0)
         want |= mm.HIL_SENSOR_BARO if t % 20_000 == 0 else 0
         assert r.msg.fields_updated == want, t
     first = mm.decode_hil_sensor(fc.of("HIL_SENSOR")[0].msg)
@@ -236,13 +240,13 @@ def test_plant_waits_for_a_late_answer() -> None:
         # Nothing of the next step was sent before the answer: no step without an answer.
         later = [r for r in fc.received if r.t_us > late_t]
         assert later and min(r.wall for r in later) >= answered_at
-        assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 100_000, DT_US))
+        assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 100_000, EXCHANGE_US))
     finally:
         fc.close()
 
 
 def test_plant_resends_then_exits_when_the_fc_stops_answering() -> None:
-    last_answered = 29  # answers HIL_SENSOR 0 … 29, then silence
+    last_answered = 29  # answers HIL_SENSOR 0 … 29 (t = 0 … 58 ms), then silence
     fc = FakeFC(policy=lambda i, t: 0.0 if i <= last_answered else None)
     timeout, resends = 0.3, 2
     try:
@@ -250,11 +254,11 @@ def test_plant_resends_then_exits_when_the_fc_stops_answering() -> None:
         exited = time.monotonic()
         assert proc.returncode == 1
         assert proc.stderr.count("\n") == 1, proc.stderr
-        assert "flight controller stopped answering at t = 0.030 s" in proc.stderr
+        assert "flight controller stopped answering at t = 0.060 s" in proc.stderr
         assert f"resends {resends}" in summary(proc.stdout)
-        stuck = [r for r in fc.of("HIL_SENSOR") if r.t_us == 30_000]
+        stuck = [r for r in fc.of("HIL_SENSOR") if r.t_us == 60_000]
         assert len(stuck) == 1 + resends  # the original and every resend, nothing after
-        assert fc.of("HIL_SENSOR")[-1].t_us == 30_000
+        assert fc.of("HIL_SENSOR")[-1].t_us == 60_000
         gaps = np.diff([r.wall for r in stuck])
         assert np.all(gaps >= timeout * 0.95)
         budget = (1 + resends) * timeout
@@ -266,10 +270,17 @@ def test_plant_resends_then_exits_when_the_fc_stops_answering() -> None:
 def test_no_controller_at_all_ends_the_free_run_with_a_reason() -> None:
     silent = FakeFC(policy=lambda i, t: None)  # binds the port, never answers
     try:
-        proc = run_plant(silent.port, "--connect-timeout", "0.3")
+        proc = run_plant(silent.port, "--connect-timeout", "1")
         assert proc.returncode == 1
         assert "no flight controller answered" in proc.stderr
-        assert silent.sensor_count() > 100  # free-running at 1 kHz meanwhile
+        # Free-running meanwhile, paced by the wall clock (how many steps fit in 1 s
+        # depends on the machine's load): a HIL_SENSOR at every exchange, t = 0 included.
+        free = int(summary(proc.stdout).split("free-run steps ")[1].split(",")[0])
+        assert free >= 2
+        deadline = time.monotonic() + 5.0
+        while silent.sensor_count() < free // 2 + 1 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the fake FC's thread may not have read the last datagram yet
+        assert silent.sensor_count() == free // 2 + 1
     finally:
         silent.close()
 
@@ -282,7 +293,7 @@ def test_no_controller_at_all_ends_the_free_run_with_a_reason() -> None:
 def test_free_runs_on_the_wall_clock_until_the_first_answer(
     calm_config: Path, tmp_path: Path
 ) -> None:
-    ignored = 40
+    ignored = 20  # HIL_SENSORs, one per exchange (2 steps)
     fc = FakeFC(policy=lambda i, t: None if i < ignored else 0.0)
     log_path = tmp_path / "truth.npy"
     try:
@@ -291,18 +302,18 @@ def test_free_runs_on_the_wall_clock_until_the_first_answer(
         )
         assert proc.returncode == 0, proc.stderr
         log = np.load(log_path)
-        # The first answer ends the free run: the answer to HIL_SENSOR 40, or a later one
-        # if it took the FC longer than a step (1 ms) to answer on a loaded machine.
+        # The first answer ends the free run: the answer to HIL_SENSOR 20 (step 40), or a
+        # later one if it took the FC longer than a step (1 ms) to answer on a loaded machine.
         first = int(np.argmax(log["answered"]))
-        assert ignored <= first < ignored + 20
+        assert 2 * ignored <= first < 2 * ignored + 20
         assert not log["answered"][:first].any() and log["answered"][first:].all()
         assert f"free-run steps {first}" in summary(proc.stdout)
         sensors = fc.of("HIL_SENSOR")
-        assert [r.t_us for r in sensors] == list(range(0, 100_000, DT_US))  # no resends
+        assert [r.t_us for r in sensors] == list(range(0, 100_000, EXCHANGE_US))  # no resends
         # Unanswered steps went on, paced by the wall clock (1 ms each), not as fast as
         # possible and not waiting for the timeout.
         span = sensors[ignored - 1].wall - sensors[0].wall
-        assert 0.9 * (ignored - 1) * 1e-3 <= span < 0.5
+        assert 0.9 * (ignored - 1) * EXCHANGE_US * 1e-6 <= span < 0.5
         # The held command is the initial state's: a hover start keeps hovering.
         np.testing.assert_array_equal(log["cmd_rotor_speeds"][:first], HOVER)
         np.testing.assert_allclose(log["q"][:, 2], 2.0, atol=1e-3)
@@ -328,7 +339,7 @@ def test_wait_for_fc_takes_no_step_without_an_answer(calm_config: Path, tmp_path
         sensors = fc.of("HIL_SENSOR")
         times = [r.t_us for r in sensors]
         assert times[: ignored + 1] == [0] * (ignored + 1)  # t = 0 repeated until answered
-        assert times[ignored:] == list(range(0, 50_000, DT_US))
+        assert times[ignored:] == list(range(0, 50_000, EXCHANGE_US))
         assert np.all(np.diff([r.wall for r in sensors[: ignored + 1]]) >= 0.09)  # 0.1 s apart
         log = np.load(log_path)
         assert log["answered"].all()
@@ -344,7 +355,7 @@ def test_realtime_mode_runs_on_the_wall_clock(fc: FakeFC, calm_config: Path) -> 
     wall = float(line.split("wall ")[1].split(" s")[0])
     assert 0.29 <= wall < 1.0
     assert "ams-plant: step lateness mean" in proc.stdout
-    assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 300_000, DT_US))
+    assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 300_000, EXCHANGE_US))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -353,8 +364,9 @@ def test_realtime_mode_runs_on_the_wall_clock(fc: FakeFC, calm_config: Path) -> 
 
 
 @contextlib.contextmanager
-def long_run(fc: FakeFC, log_path: Path, min_steps: int) -> Iterator[subprocess.Popen]:
-    """A plant meant to run for minutes, once it has taken ``min_steps``; killed on exit."""
+def long_run(fc: FakeFC, log_path: Path, min_sensors: int) -> Iterator[subprocess.Popen]:
+    """A plant meant to run for minutes, once it has sent ``min_sensors`` HIL_SENSORs;
+    killed on exit."""
     proc = subprocess.Popen(
         plant_cmd(fc.port, "--duration", "600", "--truth-log", str(log_path)),
         stdout=subprocess.PIPE,
@@ -364,7 +376,7 @@ def long_run(fc: FakeFC, log_path: Path, min_steps: int) -> Iterator[subprocess.
     )
     try:
         deadline = time.monotonic() + 20.0
-        while fc.sensor_count() < min_steps:
+        while fc.sensor_count() < min_sensors:
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the plant did not get going"
             time.sleep(0.01)
@@ -378,20 +390,20 @@ def long_run(fc: FakeFC, log_path: Path, min_steps: int) -> Iterator[subprocess.
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
 def test_signal_mid_run_keeps_the_truth_log(fc: FakeFC, tmp_path: Path, sig: int) -> None:
     log_path = tmp_path / "truth.npy"
-    with long_run(fc, log_path, min_steps=1500) as proc:
-        seen = fc.sensor_count()
+    with long_run(fc, log_path, min_sensors=750) as proc:
+        seen = 2 * fc.sensor_count()  # steps: HIL_SENSOR n is sent before step 2n is taken
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=5.0)
     log = np.load(log_path)
-    steps = fc.sensor_count()  # HIL_SENSOR n is sent before step n is taken
+    steps = 2 * fc.sensor_count()
     np.testing.assert_array_equal(log["t_us"], np.arange(len(log)) * DT_US)
     if sig == signal.SIGTERM:
         assert proc.returncode == 128 + signal.SIGTERM
         assert "stopped:" in summary(out)
-        assert len(log) >= steps - 1  # a clean stop writes every step taken
+        assert len(log) >= steps - 2  # a clean stop writes every step taken
     else:
         assert proc.returncode == -signal.SIGKILL
-        assert len(log) >= seen - 1 - 1000  # at most the last (simulated) second is lost
+        assert len(log) >= seen - 2 - 1000  # at most the last (simulated) second is lost
 
 
 # ---------------------------------------------------------------------------------------------
@@ -419,6 +431,10 @@ def test_signal_mid_run_keeps_the_truth_log(fc: FakeFC, tmp_path: Path, sig: int
         ["--payload-time", "1"],
         ["--payload-mass", "-0.1"],
         ["--truth-rate", "300"],
+        ["--truth-rate", "1000"],  # not on an exchange instant (500 Hz)
+        ["--exchange-rate", "250"],  # the encoders' 500 Hz does not divide it
+        ["--exchange-rate", "2000"],  # faster than the physics
+        ["--exchange-rate", "1500"],  # not a whole µs period
         ["--config", "/nonexistent/plant.toml"],
         ["--truth-log", "/nonexistent/dir/truth.npy"],
         ["--bogus"],

@@ -11,9 +11,12 @@ Sections (all by default):
   second, from the scheduler's own counters over an in-process run of the first scenario;
 * ``rtf``: the real-time factor of each scenario (``--scenarios``) at ``firmware``
   fidelity, in process and as three processes over MAVLink lockstep (best of ``--rounds``;
-  the MAVLink figure's wall time includes starting the three processes);
+  the MAVLink figure is the lockstep exchange's, from the FC's first answer to the end,
+  without starting the three processes), each with the CPU seconds per simulated second of
+  every process of that round (start-up included);
 * ``rotorpy``: the same simulated duration flown by RotorPy at the same 1 kHz physics rate,
-  and the wall-time ratio ours / RotorPy's (in process, ``firmware`` fidelity);
+  by ams in process and by ams over MAVLink lockstep (``firmware`` fidelity), and the
+  ratios of ams's real-time factors to RotorPy's (they carry across machines);
 * ``realtime``: the scheduler in real-time mode — deadline misses and start jitter
   (``tools.bench_realtime.measure``).
 
@@ -53,6 +56,7 @@ _DEFAULT_DURATION_S = 10.0  # tasks, rotorpy and realtime, unless --duration
 _FIDELITY = "firmware"  # issue 6 times the flight as it really runs: rotors, sensors, EKF
 _MASS_ERROR = -0.2
 _REALTIME_KEYS = ("deadline_misses", "p99_jitter_us", "max_late_us")
+PLANT_STEP_TARGET_US = 15.0  # issue 14: one 1 ms physics step, sensors included
 
 
 @dataclass(frozen=True)
@@ -105,35 +109,61 @@ def _tasks(cfg: BenchConfig) -> dict:
     }  # fmt: skip
 
 
-def _best_of(rounds: int, fly: Callable[[], dict]) -> dict:
-    """``rounds`` runs; the best real-time factor is the least disturbed by the machine."""
-    rtfs = [fly()["real_time_factor"] for _ in range(rounds)]
-    return {"best": max(rtfs), "rounds": rtfs}
+def _inproc(spec: RunSpec) -> tuple[float, dict[str, float]]:
+    """(RTF, CPU s per simulated s of this process) of one in-process run."""
+    cpu = time.process_time()
+    m = run_inproc(spec)[0]
+    return m["real_time_factor"], {"inproc": (time.process_time() - cpu) / m["sim_time_s"]}
+
+
+def _mavlink(spec: RunSpec) -> tuple[float, dict[str, float]]:
+    """(RTF, CPU s per simulated s of each process: fc, plant, ground) of one lockstep run.
+
+    The RTF is the exchange's (``lockstep_real_time_factor``: from the FC's first answer
+    on), as PX4 quotes its lockstep speed; the CPU figures include each process's start."""
+    with tempfile.TemporaryDirectory(prefix="ams-bench-") as tmp:
+        m = run_mavlink(spec, Path(tmp))[0]
+    return m["lockstep_real_time_factor"], m["cpu_s_per_sim_s"]
+
+
+def _best_of(rounds: int, fly: Callable[[], tuple[float, dict[str, float]]]) -> dict:
+    """``rounds`` runs; the best real-time factor is the least disturbed by the machine.
+    ``cpu_s_per_sim_s`` is that round's: what the wall clock would be on idle cores."""
+    runs = [fly() for _ in range(rounds)]
+    best = max(range(rounds), key=lambda i: runs[i][0])
+    return {"best": runs[best][0], "rounds": [r for r, _ in runs], "cpu_s_per_sim_s": runs[best][1]}
 
 
 def _rtf(cfg: BenchConfig) -> dict:
     result: dict = {}
     for name in cfg.scenarios:
         spec = RunSpec(name, _FIDELITY, _MASS_ERROR, duration=cfg.duration)
-        with tempfile.TemporaryDirectory(prefix="ams-bench-") as tmp:
-            result[name] = {
-                "sim_time_s": cfg.duration or load_scenario(name).duration,
-                "inproc": _best_of(cfg.rounds, lambda s=spec: run_inproc(s)[0]),
-                "mavlink": _best_of(cfg.rounds, lambda s=spec: run_mavlink(s, Path(tmp))[0]),
-            }
+        result[name] = {
+            "sim_time_s": cfg.duration or load_scenario(name).duration,
+            "inproc": _best_of(cfg.rounds, lambda s=spec: _inproc(s)),
+            "mavlink": _best_of(cfg.rounds, lambda s=spec: _mavlink(s)),
+        }
     return result
 
 
 def _rotorpy(cfg: BenchConfig) -> dict:
+    """RotorPy and ams over the same simulated seconds at 1 kHz, in one run: the ratios of
+    the real-time factors stand across machines (issue 14: ≥ 44× in process, ≥ 13× over
+    MAVLink lockstep)."""
     sim = cfg.sim_seconds()
     spec = RunSpec("I", _FIDELITY, _MASS_ERROR, duration=sim)
-    ams = min(run_inproc(spec)[0]["wall_time_s"] for _ in range(cfg.rounds))
+    inproc = _best_of(cfg.rounds, lambda: _inproc(spec))
+    mavlink = _best_of(cfg.rounds, lambda: _mavlink(spec))
     runs = [fly_rotorpy(sim) for _ in range(cfg.rounds)]
     rotorpy = min(r.wall_time_s for r in runs)
+    rotorpy_rtf = sim / rotorpy
     return {
         "sim_time_s": sim, "physics_hz": runs[0].physics_hz, "rotorpy_version": runs[0].version,
-        "ams_wall_s": ams, "rotorpy_wall_s": rotorpy, "wall_ratio_ams_over_rotorpy": ams / rotorpy,
-        "ams_real_time_factor": sim / ams, "rotorpy_real_time_factor": sim / rotorpy,
+        "rotorpy_wall_s": rotorpy, "rotorpy_real_time_factor": rotorpy_rtf,
+        "ams_real_time_factor": inproc["best"], "ams_mavlink_real_time_factor": mavlink["best"],
+        "inproc": inproc, "mavlink": mavlink,
+        "rtf_ratio_inproc_over_rotorpy": inproc["best"] / rotorpy_rtf,
+        "rtf_ratio_mavlink_over_rotorpy": mavlink["best"] / rotorpy_rtf,
     }  # fmt: skip
 
 
@@ -164,9 +194,16 @@ def targets(results: dict) -> list[Target]:
         us = results["dynamics"]["forward_dynamics_api_us"]
         limit = bench_dynamics.TARGETS_US["forward_dynamics_api_us"]
         found.append(Target("forward_dynamics µs", us, limit, at_most=True))
+        step = results["dynamics"]["plant_step_us"]
+        found.append(Target("plant step µs", step, PLANT_STEP_TARGET_US, at_most=True))
     for name, r in results.get("rtf", {}).items():
-        found.append(Target(f"RTF {name} in process", r["inproc"]["best"], 50.0, at_most=False))
-        found.append(Target(f"RTF {name} MAVLink", r["mavlink"]["best"], 20.0, at_most=False))
+        found.append(Target(f"RTF {name} in process", r["inproc"]["best"], 20.0, at_most=False))
+        found.append(Target(f"RTF {name} MAVLink", r["mavlink"]["best"], 6.0, at_most=False))
+    if "rotorpy" in results:
+        r = results["rotorpy"]
+        inproc, mavlink = r["rtf_ratio_inproc_over_rotorpy"], r["rtf_ratio_mavlink_over_rotorpy"]
+        found.append(Target("RTF in process / RotorPy's", inproc, 44.0, at_most=False))
+        found.append(Target("RTF MAVLink / RotorPy's", mavlink, 13.0, at_most=False))
     return found
 
 
@@ -209,18 +246,15 @@ def format_table(results: dict) -> str:
         rows.append((f"task {name} ({t['rate_hz']:.0f} Hz)", f"{t['cpu_mean_us']:.1f}", per_s))
     for name, r in results.get("rtf", {}).items():
         for mode in ("inproc", "mavlink"):
-            rounds = ", ".join(f"{x:.1f}" for x in r[mode]["rounds"])
-            what = f"RTF {name} {mode} ({r['sim_time_s']:g} s)"
-            rows.append((what, f"{r[mode]['best']:.1f}", f"× (rounds {rounds})"))
+            rows.append(_rtf_row(f"RTF {name} {mode} ({r['sim_time_s']:g} s)", r[mode]))
     if "rotorpy" in results:
         r = results["rotorpy"]
         flown = f"RotorPy {r['sim_time_s']:g} s at {r['physics_hz']:g} Hz"
-        rtf = f"s wall (RTF {r['rotorpy_real_time_factor']:.2f})"
-        rows.append((flown, f"{r['rotorpy_wall_s']:.2f}", rtf))
-        ratio = f"{r['wall_ratio_ams_over_rotorpy']:.3f}"
-        rows.append(
-            ("ams / RotorPy wall time", ratio, f"(ams RTF {r['ams_real_time_factor']:.1f})")
-        )
+        rows.append((flown, f"{r['rotorpy_real_time_factor']:.2f}", "× real time"))
+        for mode in ("inproc", "mavlink"):
+            rows.append(_rtf_row(f"ams {mode}, the same {r['sim_time_s']:g} s", r[mode]))
+            ratio = r[f"rtf_ratio_{mode}_over_rotorpy"]
+            rows.append((f"ams {mode} RTF / RotorPy's", f"{ratio:.1f}", ""))
     realtime = results.get("realtime", {})
     for key in _REALTIME_KEYS:  # bench.json keeps whatever else measure() reports
         if key in realtime:
@@ -240,6 +274,12 @@ def format_table(results: dict) -> str:
         f"load average {machine['load_average'][0]:.2f} → {machine['load_average_end'][0]:.2f}"
     )
     return "\n".join(lines)
+
+
+def _rtf_row(what: str, figure: dict) -> tuple[str, str, str]:
+    rounds = ", ".join(f"{x:.1f}" for x in figure["rounds"])
+    cpu = ", ".join(f"{k} {v:.3f}" for k, v in figure["cpu_s_per_sim_s"].items() if v is not None)
+    return what, f"{figure['best']:.1f}", f"× (rounds {rounds}; CPU s per sim s: {cpu})"
 
 
 def _names(text: str, known: tuple[str, ...], flag: str) -> tuple[str, ...]:

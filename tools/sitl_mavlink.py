@@ -283,6 +283,10 @@ def run_mavlink(
     # Where the wall time goes: CPU seconds per simulated second of each process, start-up
     # and warm-up included (the plant reports its own: it has exited by now).
     cpu["plant"] = plant_stats["cpu_s"]
+    # The exchange's own pace: from the FC's first answer to the end, without the start of
+    # three Python processes and the FC's warm-up (which the wall time above includes).
+    sim_s, wall_s = (plant_stats["process"][k] for k in ("answered_sim_s", "answered_wall_s"))
+    extra["lockstep_real_time_factor"] = sim_s / wall_s if wall_s > 0 else None
     extra["cpu_s_per_sim_s"] = {
         name: None if seconds is None else seconds / duration for name, seconds in cpu.items()
     }

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter, deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -74,6 +74,10 @@ class GroundLink:
 
     def send(self, message: Message) -> bool:
         return self.endpoint.send(message)
+
+    def send_many(self, messages: Sequence[Message]) -> bool:
+        """``messages`` in one datagram (what falls due at one instant)."""
+        return self.endpoint.send_many(messages)
 
 
 def other_target(msg: Message) -> str | None:

@@ -211,6 +211,7 @@ class Telemetry:
         """Send every stream that is due on each link (rates per link, ≤ 50 Hz)."""
         built: dict[int, Message | None] = {}
         for link in self.ctx.links:
+            due_now: list[Message] = []
             for msg_id, stream in self.streams.items():
                 interval = link.intervals_us.get(msg_id, stream.default_interval_us)
                 if interval < 0:
@@ -222,10 +223,12 @@ class Telemetry:
                     built[msg_id] = self.build(stream, now_us)
                 if built[msg_id] is None:
                     continue
-                link.send(built[msg_id])
+                due_now.append(built[msg_id])
                 # Keep the long-run rate exact between 50 Hz ticks; restart after a stall.
                 base = due if due is not None and now_us - due < interval else now_us
                 link.next_due_us[msg_id] = base + interval
+            if due_now:  # one datagram per link and tick: one system call, not one a stream
+                link.send_many(due_now)
         self.ctx.flush_events()
 
     def build(self, stream: Stream, now_us: int) -> Message | None:
