@@ -28,8 +28,10 @@ def test_quick_sections_write_the_schema(tmp_path, capsys):
     assert rtf["sim_time_s"] == 4.0
     for mode in ("inproc", "mavlink"):
         assert len(rtf[mode]["rounds"]) == 1 and rtf[mode]["best"] > 0.0
+    assert rtf["inproc"]["cpu_s_per_sim_s"]["inproc"] > 0.0
+    assert {"fc", "plant", "ground"} <= set(rtf["mavlink"]["cpu_s_per_sim_s"])
     assert [t["what"] for t in result["targets"]] == [
-        "forward_dynamics µs", "RTF II in process", "RTF II MAVLink",
+        "forward_dynamics µs", "plant step µs", "RTF II in process", "RTF II MAVLink",
     ]  # fmt: skip
     assert all(isinstance(t["met"], bool) for t in result["targets"])
     assert "RTF II mavlink" in capsys.readouterr().out
@@ -77,3 +79,22 @@ def test_realtime_section_reports_what_measure_returns(monkeypatch):
     )
     result = bench.run_bench(bench.BenchConfig(sections=("realtime",), duration=0.5))
     assert "no ['deadline_misses', 'max_late_us', 'p99_jitter_us']" in result["errors"]["realtime"]
+
+
+def test_rotorpy_ratios_are_targets_of_their_own():
+    results = {"rotorpy": {"rtf_ratio_inproc_over_rotorpy": 50.0,
+                           "rtf_ratio_mavlink_over_rotorpy": 10.0}}  # fmt: skip
+    got = {t.what: t.met for t in bench.targets(results)}
+    assert got == {"RTF in process / RotorPy's": True, "RTF MAVLink / RotorPy's": False}
+
+
+def test_rotorpy_section_divides_the_real_time_factors(monkeypatch):
+    monkeypatch.setattr(bench, "_inproc", lambda spec: (8.0, {"inproc": 0.1}))
+    monkeypatch.setattr(bench, "_mavlink", lambda spec: (2.0, {"fc": 0.3, "plant": 0.2}))
+    run = types.SimpleNamespace(wall_time_s=20.0, physics_hz=1000.0, version="3.0")
+    monkeypatch.setattr(bench, "fly_rotorpy", lambda sim: run)
+    r = bench._rotorpy(bench.BenchConfig(duration=10.0, rounds=2))
+    assert r["rotorpy_real_time_factor"] == 0.5
+    assert r["rtf_ratio_inproc_over_rotorpy"] == 16.0
+    assert r["rtf_ratio_mavlink_over_rotorpy"] == 4.0
+    assert r["mavlink"]["cpu_s_per_sim_s"] == {"fc": 0.3, "plant": 0.2}

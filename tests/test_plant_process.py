@@ -375,7 +375,7 @@ def long_run(fc: FakeFC, log_path: Path, min_sensors: int) -> Iterator[subproces
         cwd=ROOT,
     )
     try:
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + 60.0  # a round trip per exchange: slow when loaded
         while fc.sensor_count() < min_sensors:
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the plant did not get going"

@@ -10,6 +10,7 @@ arrive). Measured over 8 s of scenario I: the trajectories differ by < 1 mm and 
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -66,6 +67,10 @@ def test_same_metrics_schema_and_logs(both_runs: tuple) -> None:
     truth = np.load(out / "truth.npy")
     assert truth["t_us"][-1] >= DURATION * 1e6 and truth["answered"][1:].all()
     assert m_udp["links"]["plant"]["rejected"] == {}
+    # pymavlink's C CRC in both processes of the lockstep (not its Python fallback).
+    for stats in ("fc_stats.json", "plant_stats.json"):
+        assert json.loads((out / stats).read_text())["fast_crc"] is True, stats
+    assert m_udp["lockstep_real_time_factor"] > 0
 
 
 def test_paper_fidelity_is_refused_over_mavlink(tmp_path: Path) -> None:
