@@ -198,31 +198,36 @@ class Plant:
         return self._last_disturbance
 
     def truth(self) -> TruthSample:
-        q, qd, R, omega_body, specific_force, rotor_speeds = _truth(
-            self._x, self._u, self._mode, self._anchors, self.config.vehicle.g, *self._kargs
-        )
+        b = _truth(self._x, self._u, self._mode, self._anchors, self.config.vehicle.g, *self._kargs)
+        # Views of the kernel's one fresh buffer: one array crosses from numba, not six.
         return TruthSample(
             t_us=self._t_us,
-            q=q,
-            qd=qd,
-            R=R,
-            omega_body=omega_body,
-            specific_force_body=specific_force,
-            rotor_speeds=rotor_speeds,
+            q=b[0:8],
+            qd=b[8:16],
+            R=b[16:25].reshape(3, 3),
+            omega_body=b[25:28],
+            specific_force_body=b[28:31],
+            rotor_speeds=b[31:35],
         )
 
 
 @njit(cache=True)
 def _truth(x, u, mode, anchors, g, body, allocation, actuators, feet, contact):
-    """(q, q̇, R, ω_b, f_b, ω_rotor) of state x under the held input: fresh arrays.
+    """[q (8), q̇ (8), R (9, row-major), ω_b (3), f_b (3), ω_rotor (4)] of state x under the
+    held input, in one fresh (35,) array.
 
     Compiled because the sensors need it every IMU sample and it is a handful of small
     products; ``@`` is numpy's BLAS here too, so the values are the numpy ones.
     """
-    q, qd = x[0:8].copy(), x[8:16].copy()
+    out = np.empty(35)
+    q, qd = x[0:8], x[8:16]
+    out[0:16] = x[0:16]
     R = rb.rotation(q[3], q[4], q[5])
     W = rb.body_rate_matrix(q[3], q[4])
     # p̈ at this instant under the held input: what the accelerometer feels.
     xdot = derivative(x, u, mode, anchors, body, allocation, actuators, feet, contact)
-    specific_force = R.T @ (xdot[8:11] + np.array([0.0, 0.0, g]))
-    return q, qd, R, W @ qd[3:6], specific_force, x[16:20].copy()
+    out[16:25] = R.ravel()
+    out[25:28] = W @ qd[3:6]
+    out[28:31] = R.T @ (xdot[8:11] + np.array([0.0, 0.0, g]))
+    out[31:35] = x[16:20]
+    return out
