@@ -7,8 +7,9 @@ MAVLink 2/UDP, the way PX4 SITL's simulators drive PX4 (docs/plant_process.md).
               [--wait-for-fc] [--truth-log FILE] [--truth-rate HZ] [--timeout S]
               [--resends N] [--connect-timeout S] [--exchange-rate HZ]
 
-One exchange at simulated time t, every exchange period (the IMU's, 2 ms by default;
-``--exchange-rate``; sim_plant/exchange.py), then the physics steps (1 kHz) up to the next:
+One exchange at simulated time t, every exchange period (in lockstep the IMU's, 2 ms by
+default, ``--exchange-rate``, sim_plant/exchange.py; ``--realtime``: every step), then the
+physics steps (1 kHz) up to the next:
 
 1. send what fell due at t, each stamped t: ATT_POS_MOCAP, HIL_GPS, the ``ARM_ENC``
    DEBUG_FLOAT_ARRAY, the ground truth HIL_STATE_QUATERNION (50 Hz), and then *always*
@@ -300,6 +301,12 @@ class PlantProcess:
         self._exchange_us = exchange_period_us(
             config.sim.dt_us, rates, self.options.truth_rate_hz, self.options.exchange_rate_hz
         )
+        if self.options.realtime:
+            # The IMU-rate exchange is lockstep's. On the wall clock a lost datagram holds a
+            # command (or a task) until the next exchange: every step keeps that at 1 ms.
+            if self.options.exchange_rate_hz is not None:
+                raise ValueError("exchange_rate_hz: lockstep only (not with realtime)")
+            self._exchange_us = config.sim.dt_us
         self._truth_period_us = round(_US / self.options.truth_rate_hz)
         self.plant = Plant(config)
         vehicle = config.vehicle
@@ -807,7 +814,7 @@ def _parser() -> _Parser:
         type=_number(0.0, 1e6),
         metavar="HZ",
         help="lockstep exchanges per simulated second (default: the IMU rate, 500 Hz); "
-        "every sensor rate and --truth-rate must divide it",
+        "every sensor rate and --truth-rate must divide it (--realtime: every step)",
     )
     a(
         "--timeout",

@@ -355,7 +355,8 @@ def test_realtime_mode_runs_on_the_wall_clock(fc: FakeFC, calm_config: Path) -> 
     wall = float(line.split("wall ")[1].split(" s")[0])
     assert 0.29 <= wall < 1.0
     assert "ams-plant: step lateness mean" in proc.stdout
-    assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 300_000, EXCHANGE_US))
+    # On the wall clock the exchange is every step (a lost datagram costs 1 ms, not 2).
+    assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 300_000, DT_US))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -435,6 +436,7 @@ def test_signal_mid_run_keeps_the_truth_log(fc: FakeFC, tmp_path: Path, sig: int
         ["--exchange-rate", "250"],  # the encoders' 500 Hz does not divide it
         ["--exchange-rate", "2000"],  # faster than the physics
         ["--exchange-rate", "1500"],  # not a whole µs period
+        ["--exchange-rate", "500", "--realtime"],  # lockstep only
         ["--config", "/nonexistent/plant.toml"],
         ["--truth-log", "/nonexistent/dir/truth.npy"],
         ["--bogus"],
