@@ -204,20 +204,24 @@ def test_goals_are_the_paper_cells_or_the_floors_at_firmware_fidelity():
 def test_a_short_firmware_flight_flies_and_meets_its_goals(scenario, duration):
     """10 s of each scenario's scored window at `firmware` fidelity (the full seed sweep is
     `ams-campaign`'s, docs/results.md): it flies to the end and every RMS cell meets
-    max(paper, floor) — or, for an end-effector cell, the tilt floor of this very run is
-    above the goal (no controller on this vehicle can meet it: tools/cell_limits.py), and
-    the cell is within the body's own error on that axis, plus 2 mm for the arm's and the
-    attitude's (0.4° at the 0.3 m the tip hangs below the body), of that floor."""
+    max(paper, floor) — except an end-effector cell that physics sets (issue's rule: a floor
+    is accepted only with the evidence, tools/cell_limits.py): the same run with the true
+    state, the exact mass and no motor lag misses it too, and the tilt this run's
+    disturbance force requires costs at least 90 % of the goal by itself."""
     spec = RunSpec(scenario, "firmware", -0.2, duration=duration)
     m, _ = run_inproc(spec)
     assert m["outcome"] == "flown", m["failsafe"] or m["lost"]
     missed = [c for c, ok in m["meets_goal"]["rms"].items() if not ok]
     if missed:
+        ideal, _ = run_inproc(
+            dataclasses.replace(spec, state="truth", mass_error=0.0, motor_lag=False)
+        )
         floor = tilt_floor(spec)
         for c in missed:
-            assert c in floor and floor[c] > m["goal"]["rms"][c], (c, m["rms"][c])
-            body = m["rms"][c[0]]  # Xe → X, …
-            assert m["rms"][c] <= floor[c] + body + 0.002, (c, m["rms"][c], floor[c], body)
+            goal = m["goal"]["rms"][c]
+            assert c in floor, (c, m["rms"][c], goal)
+            assert ideal["rms"][c] > goal, (c, m["rms"][c], ideal["rms"][c], goal)
+            assert floor[c] > 0.9 * goal, (c, m["rms"][c], floor[c], goal)
 
 
 # --- 6. the margin rule behind the inner loop's gains ---------------------------------------
