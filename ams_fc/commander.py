@@ -237,6 +237,11 @@ class Commander:
         self._offboard_sp = setpoint
         self._sp_times = [*self._sp_times[-4:], now_us]
 
+    def fail(self, failure: Failure, now_us: int) -> None:
+        """A failure found outside the commander's task (a firmware task that keeps
+        raising): announced and acted on as the monitor's own."""
+        self._fail(failure.text, failure.action, now_us)
+
     # -- the task ------------------------------------------------------------------------
     def update(self, now_us: int, state: VehicleState) -> TrajectorySetpoint | None:
         """The setpoint to fly now, or None when the outputs must be off (disarmed)."""

@@ -24,6 +24,11 @@ failure             declared when                                              a
                     (60°), for FS_DIV_T (0.3 s); or it is not finite
 ==================  =========================================================  ==============
 
+A firmware task that keeps raising (every run for FS_TASK_TO, 0.1 s) is a failure of its
+own, checked by :class:`TaskHealthMonitor` outside the commander's task (which may be the
+one failing), with the action that fits what the task leaves working (:data:`TASK_ACTIONS`,
+PX4's module health; docs/faults.md has the table and the reasons).
+
 The arm's encoders (``no_encoders``, ``rejecting:encoders``) are no failure of the vehicle:
 they stay in the estimate's health and in the pre-arm check, but ground no flight.
 
@@ -35,15 +40,17 @@ after a failsafe is not overridden every tick.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
 from typing import Literal
 
 import numpy as np
 
 from ams_common.typed_config import require_positive
+from ams_fc.scheduler import Task
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 
-__all__ = ["FailsafeConfig", "FailsafeMonitor", "Failure"]
+__all__ = ["TASK_ACTIONS", "FailsafeConfig", "FailsafeMonitor", "Failure", "TaskHealthMonitor"]
 
 Action = Literal["land", "hold", "terminate"]
 SENSOR_FLAGS = frozenset({"no_imu", "no_aiding"})
@@ -65,6 +72,7 @@ class FailsafeConfig:
     div_tilt_deg: float = 60.0  # tilt that counts as diverged
     div_time: float = 0.3  # s either may last before the failsafe (PX4 FD_FAIL_R_TTRI)
     div_action: Literal["land", "terminate"] = "land"
+    task_timeout: float = 0.1  # s a control task may keep raising [FS_TASK_TO]
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -76,9 +84,10 @@ class FailsafeConfig:
 
 @dataclass(frozen=True)
 class Failure:
-    kind: Literal["sensors", "estimator", "geofence", "divergence"]
+    kind: Literal["sensors", "estimator", "geofence", "divergence", "task"]
     action: Action
     text: str  # for STATUSTEXT: what failed and what the vehicle does about it
+    task: str = ""  # kind "task": the firmware task that keeps raising
 
 
 class _Persistence:
@@ -167,6 +176,47 @@ class FailsafeMonitor:
             and float(np.linalg.norm(setpoint.at(now_us).position - state.position)) > c.div_pos
         )
         return self._divergence.lasted(far or tilted, now_us, c.div_time)
+
+
+#: The failsafe for a control task that keeps raising, by what it leaves working:
+#: the estimator propagates the state every other task flies on, so without it nothing can
+#: be flown, not even a landing (PX4 terminates without an attitude estimate); without the
+#: position loop the estimate and the attitude loop still work, so the firmware descends
+#: level on the estimated vertical speed (PX4's Descend); without the attitude loop or the
+#: mixer no rotor command is right any more: motors off. The commander is no control task:
+#: it is the one that acts on failures, its errors are counted and announced only.
+TASK_ACTIONS: dict[str, Action] = {
+    "estimator": "terminate",
+    "outer": "land",
+    "inner": "terminate",
+    "mixer": "terminate",
+}
+
+
+class TaskHealthMonitor:
+    """Control tasks whose every run has raised for ``timeout`` s (PX4's module health)."""
+
+    def __init__(self, timeout: float) -> None:
+        require_positive(timeout, "task_timeout")
+        self.timeout_us = round(timeout * 1e6)
+        self._active: set[str] = set()  # reported, and failing since
+
+    def check(self, now_us: int, tasks: Iterable[Task]) -> list[Failure]:
+        """The control tasks newly found failing at ``now_us`` (each once per streak)."""
+        found = []
+        for task in tasks:
+            action = TASK_ACTIONS.get(task.name)
+            since = task.stats.failing_since_us
+            if action is None or since is None:
+                self._active.discard(task.name)
+                continue
+            if now_us - since < self.timeout_us or task.name in self._active:
+                continue
+            self._active.add(task.name)
+            what = f"{task.name} task failing ({task.stats.last_error})"
+            text = f"Failsafe: {what}: {_ACTION_WORDS[action]}"
+            found.append(Failure("task", action, text, task=task.name))
+        return found
 
 
 _ACTION_WORDS = {"land": "landing", "hold": "holding", "terminate": "terminating (motors off)"}

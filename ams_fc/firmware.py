@@ -17,6 +17,12 @@ Tasks, in priority order at equal due times (architecture.md rates by default):
 
 With ``external_state`` (the `paper` fidelity) the estimator task is not scheduled: the
 driver publishes ``vehicle_state`` itself (truth plus noise).
+
+A task that raises is counted by the scheduler (``scheduler.tasks[i].stats``) and the
+others run on; a control task that keeps raising for FS_TASK_TO triggers the failsafe of
+:data:`ams_fc.failsafe.TASK_ACTIONS`, checked after every advance (not in the commander's
+task, which may be the one failing). :meth:`Firmware.inject_task_fault` makes a task raise
+on purpose (a test hook, ``ams-fc --task-fault``).
 """
 
 from __future__ import annotations
@@ -37,13 +43,14 @@ from ams_fc.control.baseline import (
     BaselinePositionController,
 )
 from ams_fc.control.command_filter import CommandFilterConfig
+from ams_fc.control.descend import descent_setpoint
 from ams_fc.control.inner_adaptive import InnerLoopConfig
 from ams_fc.control.mixer import Mixer, MixerConfig
 from ams_fc.control.mrac import MracConfig
 from ams_fc.control.setpoint_shaping import SetpointShaper, ShapingConfig
 from ams_fc.estimation.config import EstimatorConfig, InitialGuess
 from ams_fc.estimation.estimator import Estimator
-from ams_fc.failsafe import FailsafeConfig
+from ams_fc.failsafe import FailsafeConfig, TaskHealthMonitor
 from ams_fc.params import ParameterStore
 from ams_fc.scheduler import Scheduler
 from ams_fc.topics import (
@@ -56,7 +63,7 @@ from ams_fc.topics import (
     WrenchSetpoint,
 )
 
-__all__ = ["Firmware", "FirmwareConfig", "RatesConfig", "SystemConfig"]
+__all__ = ["Firmware", "FirmwareConfig", "InjectedTaskError", "RatesConfig", "SystemConfig"]
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,10 @@ PARAM_PREFIXES = {
 }  # fmt: skip
 
 
+class InjectedTaskError(RuntimeError):
+    """What a task made to fail by :meth:`Firmware.inject_task_fault` raises."""
+
+
 @dataclass
 class Topics:
     vehicle_state: Topic[VehicleState] = field(default_factory=lambda: Topic("vehicle_state"))
@@ -134,6 +145,7 @@ class Firmware:
         self.params = ParameterStore(config or FirmwareConfig(), PARAM_PREFIXES)
         self.external_state = external_state
         self.rejected_inputs = 0
+        self._task_faults: dict[str, int] = {}  # task → simulated time (µs) it raises from
         self._build()
 
     # -- construction ----------------------------------------------------------------------
@@ -164,6 +176,11 @@ class Firmware:
         s.add("inner", rates.inner_hz, self._inner_task)
         if c.system.output == "rotors":
             s.add("mixer", rates.inner_hz, self._mixer_task)
+        for task in s.tasks:
+            if task.name in self._task_faults:
+                task.run = _raising_from(self._task_faults[task.name], task.name, task.run)
+        self.task_health = TaskHealthMonitor(c.failsafe.task_timeout)
+        self._descending = False  # the outer task failed: the inner loop flies a descent
         self._dt_outer = 1.0 / rates.outer_hz
         self._dt_inner = 1.0 / rates.inner_hz
 
@@ -194,11 +211,26 @@ class Firmware:
         self.scheduler.reset(now_us)
         self.scheduler.run_due(now_us)
 
+    def inject_task_fault(self, name: str, start_us: int) -> None:
+        """Test hook: task ``name`` raises :class:`InjectedTaskError` at every run from
+        simulated time ``start_us`` on (kept across rebuilds, like a bug would be)."""
+        names = [t.name for t in self.scheduler.tasks]
+        require(name in names, "task_fault", f"one of {', '.join(names)}, got {name!r}")
+        require(start_us >= 0, "task_fault", f"start must be ≥ 0, got {start_us} µs")
+        self._task_faults[name] = start_us
+        task = next(t for t in self.scheduler.tasks if t.name == name)
+        task.run = _raising_from(start_us, name, task.run)
+
     def preflight_problems(self) -> list[str]:
         """The firmware's pre-arm checks beyond the estimate's health (the commander's own):
-        parameters set but not applied yet, and a vehicle that cannot lift itself with
-        margin (PX4's preflight checks refuse such configurations too)."""
-        problems = []
+        a task whose latest run raised (PX4's module health), parameters set but not
+        applied yet, and a vehicle that cannot lift itself with margin (PX4's preflight
+        checks refuse such configurations too)."""
+        problems = [
+            f"task {t.name} failing ({t.stats.last_error})"
+            for t in self.scheduler.tasks
+            if t.stats.failing_since_us is not None
+        ]
         if self.params.generation != self._built_generation:
             problems.append("parameters changed, not applied yet (the FC applies them disarmed)")
         v = self.vehicle
@@ -232,6 +264,21 @@ class Firmware:
         ``skip_until_us``: periods before it are skipped (a backlog to catch up on;
         :meth:`Scheduler.run_due`)."""
         self.scheduler.run_due(t_us, wall_clock=wall_clock, skip_until_us=skip_until_us)
+        self._check_tasks(t_us)
+
+    def _check_tasks(self, now_us: int) -> None:
+        """Act on the control tasks that keep raising (failsafe.TASK_ACTIONS)."""
+        if not self.commander.armed:
+            self._descending = False  # a new flight needs the arming checks, passed again
+            return  # disarmed the outputs are off already
+        for failure in self.task_health.check(now_us, self.scheduler.tasks):
+            self.commander.fail(failure, now_us)
+            if failure.task == "outer":
+                self._descending = True
+            if failure.action == "terminate" and self.params.config.system.output == "rotors":
+                # The mixer may be the task that fails: the motors stop without it.
+                off = ActuatorOutputs(now_us, np.zeros(4), np.zeros(2), False)
+                self.topics.actuator_outputs.publish(off)
 
     # -- tasks -----------------------------------------------------------------------------
     def _estimator_task(self, now_us: int) -> None:
@@ -275,6 +322,10 @@ class Firmware:
     def _inner_task(self, now_us: int) -> None:
         active = self._active()
         att = self.topics.attitude_setpoint.latest
+        if active is not None and self._descending:  # no position loop: descend level
+            v = self.vehicle
+            land_speed = self.params.config.commander.land_speed
+            att = descent_setpoint(active[0], v.total_mass, v.g, land_speed, now_us)
         if active is None or att is None:
             self.topics.wrench_setpoint.publish(
                 WrenchSetpoint(now_us, 0.0, np.zeros(3), np.zeros(2))
@@ -302,3 +353,12 @@ class Firmware:
             # np.clip's value, without its wrapper's overhead (this runs at 500 Hz)
             torques = np.minimum(np.maximum(wrench.joint_torques, -lim), lim)
         self.topics.actuator_outputs.publish(ActuatorOutputs(now_us, speeds, torques, saturated))
+
+
+def _raising_from(start_us: int, name: str, run: Callable[[int], None]) -> Callable[[int], None]:
+    def run_or_raise(now_us: int) -> None:
+        if now_us >= start_us:
+            raise InjectedTaskError(f"{name}: injected task fault (test hook)")
+        run(now_us)
+
+    return run_or_raise

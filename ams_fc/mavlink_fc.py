@@ -5,6 +5,7 @@
            [--controller adaptive|baseline] [--home LAT,LON,ALT|first]
            [--tlog FILE] [--tlog-plant] [--stats FILE]
            [--signing-key FILE [--allow-unsigned]] [--rx-rate N]
+           [--task-fault NAME@START ...]
 
 Links (docs/fc_process.md has the details):
 
@@ -145,6 +146,7 @@ class Options:
     signing_key: Path | None = None  # MAVLink 2 signing on the ground links
     allow_unsigned: bool = False  # with a key: accept unsigned input (migration), not forged
     rx_rate: float = DEFAULT_RX_RATE  # datagrams parsed per wall second and ground link
+    task_faults: tuple[tuple[str, int], ...] = ()  # test hook: (task, start µs) that raise
 
 
 class _Parser(argparse.ArgumentParser):
@@ -200,6 +202,15 @@ def _positive(text: str) -> float:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
     return value
+
+
+def _task_fault(text: str) -> tuple[str, int]:
+    """``NAME@START`` (seconds of simulated time): the task raises from then on."""
+    name, sep, start = text.partition("@")
+    seconds = _finite(start) if sep else -1.0
+    if not name or seconds < 0.0:
+        raise argparse.ArgumentTypeError(f"expected NAME@START (s, ≥ 0), got {text!r}")
+    return name, round(seconds * 1e6)
 
 
 def parse_args(argv: list[str] | None = None) -> Options:
@@ -314,6 +325,15 @@ def parse_args(argv: list[str] | None = None) -> Options:
         help=f"datagrams parsed per wall second and ground link; a flood beyond it is "
         f"dropped and counted (default {DEFAULT_RX_RATE:g})",
     )
+    p.add_argument(
+        "--task-fault",
+        type=_task_fault,
+        action="append",
+        default=[],
+        metavar="NAME@START",
+        help="test hook: firmware task NAME (estimator, commander, outer, inner, mixer) "
+        "raises at every run from START s of simulated time (repeatable; docs/faults.md)",
+    )
     a = p.parse_args(argv)
     if a.allow_unsigned and a.signing_key is None:
         p.error("--allow-unsigned needs --signing-key")
@@ -335,6 +355,7 @@ def parse_args(argv: list[str] | None = None) -> Options:
         signing_key=a.signing_key,
         allow_unsigned=a.allow_unsigned,
         rx_rate=a.rx_rate,
+        task_faults=tuple(a.task_fault),
     )
 
 
@@ -396,6 +417,11 @@ def build_firmware(options: Options) -> Firmware:
             "speeds (HIL_ACTUATOR_CONTROLS); wrench output needs the in-process runner"
         )
     fw.reset(0)
+    for name, start_us in options.task_faults:
+        try:
+            fw.inject_task_fault(name, start_us)
+        except ValueError as err:
+            raise ValueError(f"--task-fault {err}") from None
     return fw
 
 
@@ -552,7 +578,8 @@ class FcProcess:
         self.protocol.install()
         self.steps = 0
         self.restarts = 0
-        self.firmware_exceptions = 0
+        self.firmware_exceptions = 0  # the tasks' errors and any outside them
+        self._announced_tasks: set[str] = set()  # tasks whose first error was announced
         self.output_faults = 0
         self.wall_clock_steps = 0  # --realtime: firmware runs while the plant was silent
         self._started = False
@@ -743,16 +770,26 @@ class FcProcess:
         self.protocol.flush_events()
 
     def _advance(self, t_us: int, **clock: Any) -> None:
-        """The firmware to ``t_us`` (``Firmware.advance_to``'s clock options); a task's
-        exception is counted and announced (the first with its traceback): a flight
-        process must not die of a task's bug."""
+        """The firmware to ``t_us`` (``Firmware.advance_to``'s clock options). A task's
+        exception (the scheduler catches and counts it, the other tasks run on) is counted
+        here and the first of each task announced: a CRITICAL STATUSTEXT, the traceback on
+        stderr. A flight process must not die of a task's bug, nor hide it."""
+        tasks = self.fw.scheduler.tasks
+        before = sum(t.stats.errors for t in tasks)
         try:
             self.fw.advance_to(t_us, **clock)
-        except Exception as err:
+        except Exception as err:  # outside the tasks: the same rule
             self.firmware_exceptions += 1
             if self.firmware_exceptions == 1:
                 traceback.print_exc()
-            self.protocol.statustext(f"Firmware task error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
+            self.protocol.statustext(f"Firmware error: {err}", mavlink.MAV_SEVERITY_CRITICAL)
+        self.firmware_exceptions += sum(t.stats.errors for t in tasks) - before
+        for t in tasks:
+            if t.stats.errors and t.name not in self._announced_tasks:
+                self._announced_tasks.add(t.name)
+                print(f"ams-fc: task {t.name} raised:\n{t.stats.first_traceback}", file=sys.stderr)
+                text = f"Firmware task {t.name} error: {t.stats.last_error}"
+                self.protocol.statustext(text, mavlink.MAV_SEVERITY_CRITICAL)
 
     def _push(self, measurements: list[Measurement]) -> None:
         for m in measurements:
@@ -907,6 +944,8 @@ class FcProcess:
                     "late_p99_us": t.stats.late_percentile_us(99.0),
                     "late_max_us": round(t.stats.late_max_us, 1),
                     "overruns": t.stats.overruns,
+                    "errors": t.stats.errors,
+                    "last_error": t.stats.last_error,
                     "period_us": t.period_us,
                 }
                 for t in fw.scheduler.tasks

@@ -21,6 +21,13 @@ time and then of priority (registration order), each seeing its own nominal star
 
 Per task: runs, CPU time (total and worst), start lateness (p99 available from the
 histogram) and overruns — what PX4's ``work_queue status`` and ``perf`` show.
+
+A task that raises does not stop the queue (the other tasks must still run: the failsafe
+needs them). Its error is counted with the last message and the first traceback, and
+``failing_since_us`` says since when every run of it has raised — what the firmware's
+task-health check (:class:`ams_fc.failsafe.TaskHealthMonitor`) turns into a failsafe.
+The scheduler itself announces nothing: it has no I/O; the process reporting the
+errors reads them from :class:`TaskStats`.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from __future__ import annotations
 import bisect
 import operator
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -51,9 +59,21 @@ class TaskStats:
     cpu_max_s: float = 0.0
     overruns: int = 0  # started a whole period (or more) late
     errors: int = 0  # runs that raised (counted, the schedule goes on)
-    last_error: str = ""
+    last_error: str = ""  # "Type: message" of the latest one
+    first_traceback: str = ""  # the first one's formatted traceback, for the operator
+    # Nominal start (µs) of the first run of the current streak of raising runs; None
+    # after a run that completed. A task that keeps failing is one whose streak lasts.
+    failing_since_us: int | None = None
     late_max_us: float = 0.0
     late_hist: np.ndarray = field(default_factory=lambda: np.zeros(len(_LATENESS_BINS_US) - 1, int))
+
+    def record_error(self, err: Exception, due_us: int) -> None:
+        self.errors += 1
+        self.last_error = f"{type(err).__name__}: {err}"
+        if not self.first_traceback:
+            self.first_traceback = "".join(traceback.format_exception(err))
+        if self.failing_since_us is None:
+            self.failing_since_us = due_us
 
     def record(self, cpu_s: float, late_us: float) -> None:
         self.runs += 1
@@ -139,8 +159,9 @@ class Scheduler:
             try:
                 task.run(due)
             except Exception as err:  # a work item must not stop the queue
-                task.stats.errors += 1
-                task.stats.last_error = f"{type(err).__name__}: {err}"
+                task.stats.record_error(err, due)
+            else:
+                task.stats.failing_since_us = None
             task.stats.record(time.perf_counter() - start, late)
             ran += 1
         self.now_us = max(self.now_us, now_us)

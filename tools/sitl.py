@@ -169,6 +169,12 @@ def run_inproc(
         "scored_from_s": score_start,
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
         "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
+        # a task's exceptions (the scheduler counts them, the flight goes on): the count
+        # and the last message, as ams-fc's --stats
+        "task_errors": {
+            t.name: {"errors": t.stats.errors, "last_error": t.stats.last_error}
+            for t in firmware.scheduler.tasks
+        },
         "estimates": _estimates(firmware),
     })  # fmt: skip
     return metrics, log

@@ -278,6 +278,10 @@ def run_mavlink(
         "scored_from_s": score_start,
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
         "task_runs": {name: t["runs"] for name, t in stats["tasks"].items()},
+        "task_errors": {
+            name: {"errors": t["errors"], "last_error": t["last_error"]}
+            for name, t in stats["tasks"].items()
+        },
         "links": {"plant": stats["plant"], "ground": stats["ground"]},
     }
     # Where the wall time goes: CPU seconds per simulated second of each process, start-up
