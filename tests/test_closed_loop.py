@@ -29,6 +29,25 @@ def test_metrics_schema_and_a_short_paper_flight(tmp_path):
     assert m["rms"]["X"] < 0.005 and m["rms"]["Z"] < 0.01 and m["rms"]["phi"] < 0.1
 
 
+def test_a_task_error_in_process_is_in_the_metrics_and_fails_safe():
+    """The outer task made to raise from t = 5 s (the firmware's test hook): counted with
+    its message in metrics.json, and the failsafe lands without it (docs/faults.md)."""
+    injected = []
+
+    def inject(firmware, plant) -> None:
+        if not injected:  # after the first step
+            firmware.inject_task_fault("outer", 5_000_000)
+            injected.append(plant.t_us)
+
+    m, _ = run_inproc(RunSpec("I", "firmware", 0.0, duration=6.0), observer=inject)
+    outer = m["task_errors"]["outer"]
+    # 100 Hz from 5 s to 6 s (the last run may fall after the last step)
+    assert 99 <= outer["errors"] <= 101 and "InjectedTaskError" in outer["last_error"]
+    assert all(e["errors"] == 0 for name, e in m["task_errors"].items() if name != "outer")
+    assert m["failsafe"].startswith("Failsafe: outer task failing") and "landing" in m["failsafe"]
+    assert m["lost"] is None
+
+
 def test_the_same_seed_flies_the_same_flight():
     a, _ = run_inproc(RunSpec("I", "firmware", 0.2, seed=3, duration=5.5))
     b, _ = run_inproc(RunSpec("I", "firmware", 0.2, seed=3, duration=5.5))

@@ -66,6 +66,10 @@ def test_same_metrics_schema_and_logs(both_runs: tuple) -> None:
     truth = np.load(out / "truth.npy")
     assert truth["t_us"][-1] >= DURATION * 1e6 and truth["answered"][1:].all()
     assert m_udp["links"]["plant"]["rejected"] == {}
+    # every task's error count and last message, both modes (none raised here)
+    assert m_udp["task_errors"].keys() == m_in["task_errors"].keys() >= {"inner", "mixer"}
+    for errors in (*m_udp["task_errors"].values(), *m_in["task_errors"].values()):
+        assert errors == {"errors": 0, "last_error": ""}
 
 
 def test_paper_fidelity_is_refused_over_mavlink(tmp_path: Path) -> None:

@@ -43,6 +43,7 @@ class Pilot(threading.Thread):
         self.streaming = threading.Event()
         self.heartbeats: list[Heartbeat] = []
         self.texts: list[str] = []
+        self.critical_texts: list[str] = []  # STATUSTEXT of severity CRITICAL or worse
         self.position_ned: tuple[float, float, float] | None = None
         self.acks: dict[int, int] = {}
         self._outbox: queue.Queue[mavlink.MAVLink_message] = queue.Queue()
@@ -84,6 +85,8 @@ class Pilot(threading.Thread):
             )
         elif kind == "STATUSTEXT":
             self.texts.append(str(msg.text))
+            if msg.severity <= mavlink.MAV_SEVERITY_CRITICAL:
+                self.critical_texts.append(str(msg.text))
         elif kind == "LOCAL_POSITION_NED":
             self.position_ned = (msg.x, msg.y, msg.z)
         elif kind == "COMMAND_ACK":
@@ -114,6 +117,10 @@ class Pilot(threading.Thread):
     def text_seen(self, part: str) -> bool:
         """Has the FC said ``part``? (STATUSTEXT splits long texts into 50-byte chunks.)"""
         return part in "".join(self.texts)
+
+    def critical_seen(self, part: str) -> bool:
+        """Has the FC said ``part`` at severity CRITICAL (or worse)?"""
+        return part in "".join(self.critical_texts)
 
     def take_off(self, altitude: float = 2.0, timeout: float = 40.0) -> None:
         """Stream, arm (retrying while the pre-arm checks deny), OFFBOARD, climb, settle."""

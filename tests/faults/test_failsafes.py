@@ -94,6 +94,37 @@ def test_imu_loss_stops_the_motors(tmp_path: Path) -> None:
 
 
 @fault(
+    "the position-loop task raises at every run from t = 9 s (ams-fc --task-fault outer@9)",
+    "failed_safe",
+    "the error announced CRITICAL, its traceback on stderr once, counted in --stats; the "
+    "failsafe descends level on the estimate and the attitude loop, disarmed upright",
+)
+def test_a_position_loop_that_keeps_raising_lands_on_what_still_works(tmp_path: Path) -> None:
+    """Fault: the outer (position) task raises at every run from t = 9 s (the test hook
+    ``--task-fault``). Expected: the first error announced (STATUSTEXT CRITICAL, the
+    traceback on stderr), every one counted; after FS_TASK_TO the failsafe lands without
+    the position loop (level, on the estimated vertical speed), touchdown upright, disarm."""
+    with (
+        sitl(tmp_path, fc_args=["--task-fault", "outer@9"]) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.take_off(1.5)
+        p.wait("the error", lambda: p.critical_seen("Firmware task outer error"), timeout=60.0)
+        p.wait("the failsafe", lambda: p.critical_seen("Failsafe: outer task failing"))
+        assert p.text_seen("landing")
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=40.0)
+        time.sleep(1.0)
+    stats = sim.read_stats()  # written at exit: the final counts
+    assert _landed_upright(_truth(tmp_path))
+    outer = stats["tasks"]["outer"]
+    assert outer["errors"] > 0 and "InjectedTaskError" in outer["last_error"]
+    assert all(t["errors"] == 0 for name, t in stats["tasks"].items() if name != "outer")
+    assert stats["firmware_exceptions"] == outer["errors"]
+    stderr = (tmp_path / "fc_stderr.txt").read_text(encoding="utf-8")
+    assert stderr.count("Traceback") == 1 and "InjectedTaskError: outer" in stderr
+
+
+@fault(
     "a setpoint beyond the geofence (FS_GEOF_RAD 1 m), then the kill command in flight",
     "failed_safe",
     "geofence failsafe holds at the fence (< 1.6 m), kill disarms at once",
