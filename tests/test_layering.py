@@ -1,0 +1,90 @@
+"""The layering (architecture.md): the firmware and the plant know nothing of each other.
+
+``ams_fc`` and ``sim_plant`` never import each other; ``mavlink_bridge`` and ``ams_common``
+import neither. Checked twice: statically, every import statement of the source (inside
+functions too) parsed with :mod:`ast`; and at import time, every module of a package
+imported in a fresh interpreter, which must not have loaded a forbidden package by any
+path (a re-export, an ``importlib`` call, a dependency's side door).
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: package → the packages it must never import
+FORBIDDEN = {
+    "ams_fc": {"sim_plant"},
+    "sim_plant": {"ams_fc"},
+    "mavlink_bridge": {"ams_fc", "sim_plant"},
+    "ams_common": {"ams_fc", "sim_plant"},
+}
+
+
+def _imported_packages(path: Path) -> set[str]:
+    """The top-level packages ``path``'s absolute imports name (relative ones stay home)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names |= {alias.name.partition(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.partition(".")[0])
+    return names
+
+
+def test_the_static_check_sees_every_kind_of_import(tmp_path: Path) -> None:
+    source = tmp_path / "m.py"
+    source.write_text(
+        "import os.path, sim_plant.plant as p\n"
+        "from ams_fc.topics import Topic\n"
+        "from . import sibling\n"
+        "def f():\n    import mavlink_bridge\n",
+        encoding="utf-8",
+    )
+    assert _imported_packages(source) == {"os", "sim_plant", "ams_fc", "mavlink_bridge"}
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_no_source_file_imports_across_the_layers(package: str) -> None:
+    files = sorted((ROOT / package).rglob("*.py"))
+    assert len(files) > 3, f"{package}: no source found under {ROOT}"
+    crossing = {
+        str(f.relative_to(ROOT)): sorted(bad)
+        for f in files
+        if (bad := _imported_packages(f) & FORBIDDEN[package])
+    }
+    assert crossing == {}
+
+
+_IMPORT_ALL = """
+import importlib, json, pkgutil, sys
+package = importlib.import_module(sys.argv[1])
+names = [m.name for m in pkgutil.walk_packages(package.__path__, sys.argv[1] + ".")]
+for name in names:
+    importlib.import_module(name)
+print(json.dumps({"modules": names, "loaded": sorted({m.partition(".")[0] for m in sys.modules})}))
+"""
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_importing_every_module_loads_no_forbidden_package(package: str) -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", _IMPORT_ALL, package],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.splitlines()[-1])
+    assert len(result["modules"]) > 3
+    assert package in result["loaded"]
+    assert set(result["loaded"]) & FORBIDDEN[package] == set()
