@@ -7,6 +7,7 @@ import contextlib
 import json
 import math
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -28,6 +29,20 @@ from sim_plant.config import PlantConfig, dump_config
 from tools.sitl_mavlink import stop_process
 
 HOST = "127.0.0.1"
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of a child a test may send SIGINT: SIGINT's default disposition.
+
+    A shell starts background jobs with SIGINT ignored and children inherit it, so a suite
+    run from ``cmd &`` would otherwise start every child deaf to SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def ignored_sigint() -> None:
+    """``preexec_fn``: SIGINT ignored, as a background job starts — for the tests that a
+    program promising a clean Ctrl-C keeps the promise even then."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 # Elementary rotations written out by hand: an independent reference for the code's own.
@@ -131,7 +146,11 @@ def sitl(
     try:
         with (tmp_path / "fc_stderr.txt").open("w") as err:
             procs.append(
-                subprocess.Popen(command("ams-fc", "ams_fc.mavlink_fc") + args, stderr=err)
+                subprocess.Popen(
+                    command("ams-fc", "ams_fc.mavlink_fc") + args,
+                    stderr=err,
+                    preexec_fn=default_sigint,  # the tests may Ctrl-C it
+                )
             )
         with (tmp_path / "plant_out.txt").open("w") as out:
             procs.append(
@@ -139,6 +158,7 @@ def sitl(
                     command("ams-plant", "sim_plant.process") + plant_args,
                     stdout=out,
                     stderr=subprocess.STDOUT,
+                    preexec_fn=default_sigint,
                 )
             )
         yield Sitl(ground_ports, stats, truth, procs[0], procs[1], local_ports, plant_port)

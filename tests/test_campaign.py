@@ -14,6 +14,7 @@ import numpy as np
 import psutil
 import pytest
 
+from tests.helpers import default_sigint
 from tools import campaign_engines
 from tools.campaign import CampaignConfig, ParamRange, RunStore, main, run_campaign
 from tools.campaign_report import summarise, write_report
@@ -56,7 +57,9 @@ def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how
     out, runs = tmp_path / "c", 4
     argv = [*SHORT, "--runs", str(runs), "--workers", "2", "--out", str(out)]
     cmd = [sys.executable, "-m", "tools.campaign", *argv]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint
+    )
     try:
         deadline = time.monotonic() + 120
         while not (out / "runs.jsonl").exists() or not _indices(out):

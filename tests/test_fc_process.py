@@ -40,7 +40,7 @@ from ams_fc.topics import VehicleState
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.transport import UdpEndpoint
-from tests.helpers import free_udp_ports
+from tests.helpers import default_sigint, free_udp_ports
 
 HOST = "127.0.0.1"
 STEP_US = 2000  # the fake plant's lockstep step: IMU at 500 Hz
@@ -177,7 +177,7 @@ class FcUnderTest:
         args += ["--gcs", f"{HOST}:{api}@{api_local}", "--gcs", f"{HOST}:{gcs}@{gcs_local}"]
         args += ["--tlog", str(self.tlog), "--stats", str(self.stats)]
         with self.stderr_path.open("w") as err:  # a file, not a pipe: it cannot fill up
-            self.proc = subprocess.Popen(fc_command() + args, stderr=err)
+            self.proc = subprocess.Popen(fc_command() + args, stderr=err, preexec_fn=default_sigint)
         self.ground = Ground(api)
         self.gcs = Ground(gcs)
         self.plant = FakePlant(plant_port)

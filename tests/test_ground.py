@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ams_common.vehicle import VehicleParams
 from mavlink_bridge import messages as mm
 from mavlink_bridge.transport import UdpEndpoint
-from tests.helpers import free_udp_ports
+from tests.helpers import default_sigint, free_udp_ports, ignored_sigint
 from tools.ground import COMMAND_RETRY_S, OffboardClient
 from tools.scenario import load_scenario
 
@@ -167,13 +167,17 @@ def test_lands_and_disarms(fc: tuple[int, Path]) -> None:
     assert stats["armed"] is False
 
 
-def test_sigint_exits_cleanly() -> None:
+@pytest.mark.parametrize("inherited", [default_sigint, ignored_sigint])
+def test_sigint_exits_cleanly(inherited) -> None:
+    """Ctrl-C stops it with status 130, also when started with SIGINT ignored (as a
+    shell's background job is): the program installs its own handler."""
     (port,) = free_udp_ports(1)
     proc = subprocess.Popen(
         command("ams-ground", "tools.ground") + ["--connect", f"udpin:{HOST}:{port}"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=inherited,
     )
     try:
         assert proc.stdout is not None

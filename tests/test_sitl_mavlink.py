@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from tests.helpers import default_sigint
 from tools.run_spec import RunSpec
 from tools.sitl import run_inproc
 from tools.sitl_mavlink import run_mavlink
@@ -80,7 +81,7 @@ def test_paper_fidelity_is_refused_over_mavlink(tmp_path: Path) -> None:
 def test_ctrl_c_stops_every_child(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.sitl", "I", "--no-figures", "--out", str(tmp_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint,
     )  # fmt: skip
     truth = tmp_path / "I_firmware_adaptive_d-0.20_s0" / "truth.npy"
     deadline = time.monotonic() + 120

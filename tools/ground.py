@@ -41,6 +41,7 @@ from ams_common.vehicle import VehicleParams
 from mavlink_bridge import frames
 from mavlink_bridge.arm import encode_arm_setpoint
 from mavlink_bridge.signing import ACCEPTED_UNSIGNED, load_key
+from tools.interrupts import ctrl_c_interrupts
 from tools.scenario import Scenario, load_scenario
 
 __all__ = ["GroundError", "OffboardClient", "main"]
@@ -416,10 +417,11 @@ def main(argv: list[str] | None = None) -> int:
 
     client = None
     try:
-        client = OffboardClient(
-            args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log, key
-        )
-        s = fly(client, duration, not args.no_land, args.land_timeout, args.in_flight)
+        with ctrl_c_interrupts():  # even started as a background job (SIGINT ignored)
+            client = OffboardClient(
+                args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log, key
+            )
+            s = fly(client, duration, not args.no_land, args.land_timeout, args.in_flight)
     except VehicleFailsafeError as exc:
         print(f"ams-ground: failsafe: {exc}", file=sys.stderr, flush=True)
         return FAILSAFE_EXIT

@@ -1,4 +1,11 @@
-"""SIGTERM treated as Ctrl-C, so that a command stopped either way cleans up the same way."""
+"""Ctrl-C that always interrupts, and SIGTERM treated as Ctrl-C, so that a command stopped
+either way cleans up the same way.
+
+Python raises KeyboardInterrupt on SIGINT only if SIGINT was not ignored when it started;
+a shell starts background jobs (``cmd &``, a CI script's) with SIGINT ignored, and a child
+inherits that. A command that promises a clean stop on Ctrl-C therefore installs the
+handler itself (:func:`ctrl_c_interrupts`), or ``kill -INT`` would not reach it.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +13,7 @@ import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["sigterm_as_interrupt"]
+__all__ = ["ctrl_c_interrupts", "sigterm_as_interrupt"]
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
@@ -14,11 +21,24 @@ def _raise_interrupt(signum: int, frame: object) -> None:
 
 
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block SIGTERM raises KeyboardInterrupt in the main thread: the handlers
-    that stop child processes on Ctrl-C (``finally`` blocks, pool shutdown) run for it too."""
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+def ctrl_c_interrupts() -> Iterator[None]:
+    """Within the block SIGINT raises KeyboardInterrupt in the main thread, even in a
+    process started with SIGINT ignored; the previous disposition comes back after."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block SIGTERM, and SIGINT (:func:`ctrl_c_interrupts`), raise
+    KeyboardInterrupt in the main thread: the handlers that stop child processes on
+    Ctrl-C (``finally`` blocks, pool shutdown) run for both."""
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        with ctrl_c_interrupts():
+            yield
     finally:
         signal.signal(signal.SIGTERM, previous)

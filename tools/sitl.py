@@ -44,6 +44,7 @@ from sim_plant.commands import RotorCommand, WrenchCommand
 from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
+from tools.interrupts import ctrl_c_interrupts
 from tools.metrics import ErrorLog, format_table
 from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
@@ -318,7 +319,8 @@ def summary_table(results: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        return _main(argv)
+        with ctrl_c_interrupts():  # even started as a background job (SIGINT ignored)
+            return _main(argv)
     except KeyboardInterrupt:  # the children are already stopped (run_mavlink's finally)
         print("ams-sitl: interrupted", file=sys.stderr)
         return 130
