@@ -182,9 +182,23 @@ def test_a_silent_plant_in_real_time_is_a_stale_sensor_failure(
 ) -> None:
     """Fault: in real-time mode the plant process freezes (SIGSTOP) for 0.5 s in flight.
     Expected: the FC runs on the wall clock, its estimator reports the IMU stale and the
-    failsafe terminates (nothing to fly on), announced; the FC process survives."""
-    with sitl(tmp_path, realtime=True) as sim, Pilot(sim.ground_ports[0]) as p:
-        p.take_off(1.5)
+    failsafe terminates (nothing to fly on), announced; the FC process survives.
+
+    The flight starts in the air (plant ``--start hover``, FC ``--in-flight``: armed in
+    OFFBOARD as the setpoint stream flows) and the plant freezes 0.3 s later, so what is
+    tested does not hang on how well a real-time flight flies on a loaded machine (a
+    take-off and a settle to 0.1 m first did: a CPU stall can diverge any real-time
+    flight; its quality is tools/bench_realtime.py's business)."""
+    with (
+        sitl(
+            tmp_path, fc_args=["--in-flight"], plant_extra=["--start", "hover"], realtime=True
+        ) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.target_ned = (0.0, 0.0, -1.0)  # NED: where the hover start is, 1 m up
+        p.streaming.set()
+        p.wait("the in-flight start", lambda: p.heartbeat().armed, timeout=30.0)
+        time.sleep(0.3)
         sim.plant.send_signal(signal.SIGSTOP)
         try:
             p.wait("the failsafe", lambda: p.text_seen("sensor data stale"), timeout=5.0)
