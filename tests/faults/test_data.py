@@ -18,12 +18,15 @@ from tests.helpers import command, sitl
 
 SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGKILL]
 MAX_LOSS_S = 1.0
+# Wall seconds for the lockstep run to reach 1 s of simulated time: a bound, not a pace (a
+# machine loaded 5× over ran it at 0.04× real time after a 3 s warm-up: ≈ 30 s).
+START_TIMEOUT_S = 120.0
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _wait_for_steps(sim, seconds: float) -> None:
     """Until the FC's clock has passed ``seconds`` of simulated time."""
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + START_TIMEOUT_S
     while not (sim.stats.exists() and sim.read_stats()["sim_time_us"] >= seconds * 1e6):
         assert time.monotonic() < deadline, "the lockstep run did not start"
         time.sleep(0.2)
