@@ -337,12 +337,15 @@ def test_wait_for_fc_takes_no_step_without_an_answer(calm_config: Path, tmp_path
         fc.close()
 
 
+@pytest.mark.realtime
 def test_realtime_mode_runs_on_the_wall_clock(fc: FakeFC, calm_config: Path) -> None:
     proc = run_plant(fc.port, *hover_args(calm_config, "--realtime", "--duration", "0.3"))
     assert proc.returncode == 0, proc.stderr
     line = summary(proc.stdout)
     wall = float(line.split("wall ")[1].split(" s")[0])
-    assert 0.29 <= wall < 1.0
+    # Paced: never faster than the wall clock. How much slower is the machine's load (a
+    # stalled plant catches up); the bound only says it did not hang.
+    assert 0.29 <= wall < 10.0
     assert "ams-plant: step lateness mean" in proc.stdout
     assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 300_000, DT_US))
 

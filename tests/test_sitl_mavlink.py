@@ -99,6 +99,7 @@ def test_ctrl_c_stops_every_child(tmp_path: Path) -> None:
         assert subprocess.run(["kill", "-0", pid], capture_output=True).returncode != 0
 
 
+@pytest.mark.realtime
 def test_the_real_time_mode_flies_and_measures_the_tasks_lateness(tmp_path: Path) -> None:
     """`--realtime`: the plant paced on the wall clock, the FC timing each task's start.
     What the mode guarantees is asserted: it ran to the end, every step of the plant and

@@ -176,6 +176,7 @@ def test_arming_is_denied_with_the_reason_while_a_sensor_is_missing(tmp_path: Pa
     "failed_safe",
     "the FC runs on the wall clock, no_imu failsafe terminates, the FC keeps serving",
 )
+@pytest.mark.realtime
 @pytest.mark.parametrize("stall_s", [0.5])
 def test_a_silent_plant_in_real_time_is_a_stale_sensor_failure(
     tmp_path: Path, stall_s: float

@@ -77,6 +77,7 @@ def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> Non
     assert n > 300 and abs(c["dropped"] - p * n) < 5 * np.sqrt(n * p * (1 - p)), c
 
 
+@pytest.mark.realtime
 @fault(
     "plant link, real time: 10 % loss both ways (no jitter: the loop has no delay margin)",
     "recovered",
@@ -90,6 +91,7 @@ def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free:
         _assert_loss_injected(metrics["netem"]["plant"], direction)
 
 
+@pytest.mark.realtime
 @fault(
     "ground link, real time: 10 % loss and 50 ms of jitter (reordering) both ways",
     "recovered",

@@ -1,0 +1,89 @@
+"""The suite's lanes: every test is in exactly one of ``unit``, ``sitl`` and ``realtime``.
+
+- ``unit``: logic against independent references, in one process (loopback sockets, and
+  short subprocesses that check a command line's one-line errors, included); no flight.
+  The fast lane: ``python -m pytest -m unit``.
+- ``sitl``: flights — the stack in process, or the real processes over UDP on 127.0.0.1
+  in lockstep (simulated time: the machine's load changes how long they take, not what
+  they assert).
+- ``realtime``: processes paced on the wall clock. They assert what the mode guarantees
+  (it ran, counted, failed safe, stopped); the flight quality under wall-clock pacing is
+  ``tools/bench_realtime.py``'s (the network fault tests' 2× bar is the one exception,
+  docs/testing.md).
+
+A module's lane is in :data:`LANES`; a test that carries a lane mark itself
+(``@pytest.mark.realtime`` in a ``sitl`` module) keeps its own. A test module missing from
+the table is a usage error naming it: a new module chooses its lane here. docs/testing.md
+has the lanes' commands and times.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+LANE_NAMES = ("unit", "sitl", "realtime")
+_TESTS = Path(__file__).resolve().parent
+
+#: test module (path under tests/) → its lane
+LANES = {
+    "faults/test_adaptation.py": "sitl",
+    "faults/test_catalog.py": "unit",
+    "faults/test_data.py": "sitl",
+    "faults/test_failsafes.py": "sitl",
+    "faults/test_hostile_input.py": "sitl",
+    "faults/test_network.py": "sitl",
+    "faults/test_signing.py": "sitl",
+    "test_actuators_contact.py": "unit",
+    "test_baseline.py": "unit",
+    "test_bench.py": "sitl",
+    "test_campaign.py": "sitl",
+    "test_closed_loop.py": "sitl",
+    "test_config.py": "unit",
+    "test_controllers.py": "unit",
+    "test_dynamics.py": "unit",
+    "test_estimator.py": "unit",
+    "test_failsafe.py": "unit",
+    "test_fc_process.py": "sitl",
+    "test_firmware.py": "unit",
+    "test_generated_dynamics.py": "unit",
+    "test_ground.py": "sitl",
+    "test_layering.py": "unit",
+    "test_mavlink_bridge.py": "unit",
+    "test_mavproxy.py": "sitl",
+    "test_mavsdk.py": "sitl",
+    "test_mixer.py": "unit",
+    "test_netem.py": "unit",
+    "test_plant.py": "unit",
+    "test_plant_process.py": "sitl",
+    "test_pymavlink_offboard.py": "sitl",
+    "test_sensors.py": "unit",
+    "test_setpoint_shaping.py": "unit",
+    "test_sitl_mavlink.py": "sitl",
+    "test_task_health.py": "unit",
+    "test_wind.py": "unit",
+}
+
+
+def lane_of(item: pytest.Item) -> str:
+    """The test's own lane mark, else its module's lane (UsageError if it has none)."""
+    own = {m.name for m in item.iter_markers() if m.name in LANE_NAMES}
+    if len(own) > 1:
+        raise pytest.UsageError(f"{item.nodeid}: in more than one lane ({sorted(own)})")
+    if own:
+        return own.pop()
+    module = Path(item.path).resolve().relative_to(_TESTS).as_posix()
+    if module not in LANES:
+        raise pytest.UsageError(
+            f"{module}: no lane; add it to LANES in tests/conftest.py ({', '.join(LANE_NAMES)})"
+        )
+    return LANES[module]
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` selects on the marks
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        lane = lane_of(item)
+        if not item.get_closest_marker(lane):
+            item.add_marker(lane)
