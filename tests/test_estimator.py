@@ -13,8 +13,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import subprocess
-import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -198,15 +196,6 @@ def test_logs_are_there_and_small():
     np.testing.assert_array_equal(log["truth_t_us"], log["imu_t_us"])
     for sensor in ("mocap", "gps", "baro", "mag", "encoders"):
         assert np.isin(log[f"{sensor}_t_us"], log["imu_t_us"]).all()
-
-
-def test_firmware_does_not_import_the_plant():
-    code = (
-        "import sys, ams_fc.estimation, ams_fc.estimation.replay; "
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('sim_plant', 'tools')]; "
-        "assert not bad, bad"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 # ----------------------------------------------------------------------- consistency

@@ -1,7 +1,8 @@
 """The layering (architecture.md): the firmware and the plant know nothing of each other.
 
 ``ams_fc`` and ``sim_plant`` never import each other; ``mavlink_bridge`` and ``ams_common``
-import neither. Checked twice: statically, every import statement of the source (inside
+import neither; and none of the four imports ``tools`` (the runners, reports and benchmarks
+sit on top of them all). Checked twice: statically, every import statement of the source (inside
 functions too) parsed with :mod:`ast`; and at import time, every module of a package
 imported in a fresh interpreter, which must not have loaded a forbidden package by any
 path (a re-export, an ``importlib`` call, a dependency's side door).
@@ -21,10 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: package → the packages it must never import
 FORBIDDEN = {
-    "ams_fc": {"sim_plant"},
-    "sim_plant": {"ams_fc"},
-    "mavlink_bridge": {"ams_fc", "sim_plant"},
-    "ams_common": {"ams_fc", "sim_plant"},
+    "ams_fc": {"sim_plant", "tools"},
+    "sim_plant": {"ams_fc", "tools"},
+    "mavlink_bridge": {"ams_fc", "sim_plant", "tools"},
+    "ams_common": {"ams_fc", "sim_plant", "tools"},
 }
 
 
