@@ -29,7 +29,7 @@ def test_quick_sections_write_the_schema(tmp_path, capsys):
     for mode in ("inproc", "mavlink"):
         assert len(rtf[mode]["rounds"]) == 1 and rtf[mode]["best"] > 0.0
     assert [t["what"] for t in result["targets"]] == [
-        "forward_dynamics µs", "RTF II in process", "RTF II MAVLink",
+        "forward_dynamics µs", "mixer task µs per run", "RTF II in process", "RTF II MAVLink",
     ]  # fmt: skip
     assert all(isinstance(t["met"], bool) for t in result["targets"])
     assert "RTF II mavlink" in capsys.readouterr().out

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -822,14 +821,9 @@ def test_tlog_is_read_by_mavlogdump(tmp_path):
     with TlogWriter(path) as log:
         for m in _sample_messages():
             log.write(m)
-    script = shutil.which("mavlogdump.py")
-    cmd = (
-        [script, str(path)]
-        if script
-        else [sys.executable, "-m", "pymavlink.tools.mavlogdump", str(path)]
-    )
-    if script:
-        cmd = [sys.executable, *cmd]
+    # pymavlink's mavlogdump run by this interpreter: the script on PATH may be a wrapper
+    # that is no Python file (a pyenv shim is a shell script), or another installation's.
+    cmd = [sys.executable, "-m", "pymavlink.tools.mavlogdump", str(path)]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=True).stdout
     for name in ("HEARTBEAT", "HIL_SENSOR", "HIL_GPS", "DEBUG_FLOAT_ARRAY", "ARM_STATE"):
         assert name in out

@@ -157,6 +157,11 @@ _RUNNERS: dict[str, Callable[[BenchConfig], dict]] = {
 }  # fmt: skip
 
 
+#: The mixer's cost per run (the mix call and the task around it), a benchmark target: it
+#: was a timed test, which a loaded machine failed (25.9 µs measured under a load of 10).
+MIXER_TARGET_US = 15.0
+
+
 def targets(results: dict) -> list[Target]:
     """Issue 6's targets among the figures measured."""
     found = []
@@ -164,6 +169,9 @@ def targets(results: dict) -> list[Target]:
         us = results["dynamics"]["forward_dynamics_api_us"]
         limit = bench_dynamics.TARGETS_US["forward_dynamics_api_us"]
         found.append(Target("forward_dynamics µs", us, limit, at_most=True))
+    if "mixer" in results.get("tasks", {}).get("tasks", {}):  # docs/mixer_baseline.md
+        us = results["tasks"]["tasks"]["mixer"]["cpu_mean_us"]
+        found.append(Target("mixer task µs per run", us, MIXER_TARGET_US, at_most=True))
     for name, r in results.get("rtf", {}).items():
         found.append(Target(f"RTF {name} in process", r["inproc"]["best"], 50.0, at_most=False))
         found.append(Target(f"RTF {name} MAVLink", r["mavlink"]["best"], 20.0, at_most=False))
