@@ -36,15 +36,33 @@ def _fly(shaper: SetpointShaper, target, state: VehicleState, seconds: float):
     )
 
 
+def _arrival_bound_s(c: ShapingConfig, target, v0) -> float:
+    """Time by which a step to ``target`` from rest at the origin moving at ``v0`` must have
+    arrived: each axis group at its speed limit, plus the ramps (shedding v0, speeding up,
+    braking: at most 2 (|v0| + v_max) / a_min) and 2 s for the velocity tracking to settle
+    to 1 mm."""
+    dz = target[2]
+    cruise = max(
+        math.hypot(target[0], target[1]) / c.xy_vel_max,
+        dz / c.z_vel_max_up if dz > 0 else -dz / c.z_vel_max_dn,
+    )
+    v_max = max(c.xy_vel_max, c.z_vel_max_up, c.z_vel_max_dn)
+    ramps = 2.0 * (float(np.linalg.norm(v0)) + v_max) / min(c.acc_hor, c.acc_vert)
+    return cruise + ramps + 2.0
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.tuples(*[st.floats(-20.0, 20.0)] * 3),
     st.tuples(*[st.floats(-1.0, 1.0)] * 3),
 )
 def test_the_reference_respects_the_limits_and_arrives(target, v0) -> None:
+    """Within the limits all the way, and arrived by the time the limits allow (flown for
+    that long, not a fixed minute: most steps take a fraction of it)."""
     c = ShapingConfig()
     shaper = SetpointShaper(c)
-    p, v, a = _fly(shaper, target, _state(velocity=v0), seconds=60.0)
+    seconds = max(_arrival_bound_s(c, target, v0), 2.5)  # past the 2 s the speeds settle in
+    p, v, a = _fly(shaper, target, _state(velocity=v0), seconds=seconds)
     assert np.all(np.hypot(a[:, 0], a[:, 1]) <= c.acc_hor * (1 + 1e-9))
     assert np.all(np.abs(a[:, 2]) <= c.acc_vert * (1 + 1e-9))
     # Speeds: within the limit once the initial velocity (which may exceed it) is shed.
