@@ -61,9 +61,11 @@ def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint
     )
     try:
-        deadline = time.monotonic() + 120
+        # A bound against a hang, not a pace: a machine loaded 7× over took > 120 s.
+        deadline = time.monotonic() + 600
         while not (out / "runs.jsonl").exists() or not _indices(out):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            assert proc.poll() is None, proc.communicate()[1]  # it exited: say why
+            assert time.monotonic() < deadline, "no run recorded within 600 s"
             time.sleep(0.05)
         workers = psutil.Process(proc.pid).children(recursive=True)
         if how == "SIGKILL a worker":
