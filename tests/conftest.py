@@ -4,8 +4,10 @@
   short subprocesses that check a command line's one-line errors, included); no flight.
   The fast lane: ``python -m pytest -m unit``.
 - ``sitl``: flights — the stack in process, or the real processes over UDP on 127.0.0.1
-  in lockstep (simulated time: the machine's load changes how long they take, not what
-  they assert).
+  in lockstep, and tests that fly or replay many seconds of flight in a unit module (the
+  baseline's step responses, the estimator's consistency over 40 recorded flights: marked
+  ``@pytest.mark.sitl`` there). Simulated time: the machine's load changes how long they
+  take, not what they assert.
 - ``realtime``: processes paced on the wall clock. They assert what the mode guarantees
   (it ran, counted, failed safe, stopped); the flight quality under wall-clock pacing is
   ``tools/bench_realtime.py``'s (the network fault tests' 2× bar is the one exception,

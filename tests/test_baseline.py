@@ -342,6 +342,7 @@ def fly_step(target: np.ndarray, nominal: VehicleParams, duration: float = 5.0) 
     return np.array(trace)
 
 
+@pytest.mark.sitl  # nine 5 s flights of the hand-written model (tests/conftest.py)
 @pytest.mark.parametrize("mass_error", [0.0, 0.2, -0.2])
 @pytest.mark.parametrize("axis", [0, 1, 2], ids=["north", "west", "up"])
 def test_a_1_m_step_settles_within_5_s_without_much_overshoot(axis, mass_error):

@@ -261,6 +261,7 @@ def chi2_interval(runs: int, dof: int, confidence: float = 0.95) -> tuple[float,
     return lo / runs, hi / runs
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_nees_consistent(consistency):
     """ANEES over the runs, per tick, inside the 95 % χ²(N·3)/N interval; its time average too.
 
@@ -279,6 +280,7 @@ def test_nees_consistent(consistency):
         assert inside >= 0.90, f"{consistency['profile']} {name}: {inside:.0%} inside"
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_nis_consistent(consistency):
     """Each sensor's NIS (mean per run, averaged over runs) inside the χ²(N·m)/N interval,
     and the gate rejects about 1 − p of the measurements, not more."""
@@ -293,6 +295,7 @@ def test_nis_consistent(consistency):
         assert fraction < 5.0 * (1.0 - GateConfig().probability), f"{sensor}: {fraction:.2%}"
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_arm_estimator_beats_the_encoder(consistency):
     """Joint angles: RMS error below the encoder's own σ (noise + quantization). Rates: RMS
     error under 0.15 rad/s and a third of the motion's RMS rate — a finite difference of two
@@ -311,6 +314,7 @@ def test_arm_estimator_beats_the_encoder(consistency):
     assert consistency["reinits"] == 0
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_euler_rates_follow_the_truth(consistency):
     """Φ̇ = W⁻¹ (ω̃ − b̂_g): error ≈ the gyro's 0.005 rad/s white noise, no bias."""
     err = consistency["euler_rate_err"]
