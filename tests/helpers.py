@@ -138,6 +138,9 @@ def sitl(
         args += ["--param-file", str(param_file)]
     plant_args = ["--fc", f"{HOST}:{plant_port}", "--config", str(config)]
     plant_args += ["--start", "landed", "--wait-for-fc", "--truth-log", str(truth)]
+    # The FC's start-up (imports, warm-up) is wall time: 19 s on a machine loaded 5× over,
+    # so the plant's default 30 s to hear from it is a bound a busy machine can reach.
+    plant_args += ["--connect-timeout", "300"]
     plant_args += ["--stats", str(tmp_path / "plant_stats.json"), *plant_extra]
     if realtime:
         args.append("--realtime")

@@ -54,7 +54,9 @@ from tools.scenario import Scenario, load_scenario
 
 __all__ = ["NetemSpec", "run_mavlink", "stop_process"]
 
-_START_TIMEOUT_S = 60.0  # wall seconds for the processes to find each other
+# Wall seconds for the processes to find each other: a bound against a hang (the FC's
+# start-up alone took 19 s on a machine loaded 5× over).
+_START_TIMEOUT_S = 180.0
 _STALL_TIMEOUT_S = 30.0  # wall seconds without simulated progress
 _POLL_S = 0.2
 _HOST = "127.0.0.1"

@@ -122,7 +122,7 @@ class Pilot(threading.Thread):
         """Has the FC said ``part`` at severity CRITICAL (or worse)?"""
         return part in "".join(self.critical_texts)
 
-    def take_off(self, altitude: float = 2.0, timeout: float = 40.0) -> None:
+    def take_off(self, altitude: float = 2.0, timeout: float = 120.0) -> None:
         """Stream, arm (retrying while the pre-arm checks deny), OFFBOARD, climb, settle."""
         self.heartbeat()
         self.target_ned = (0.0, 0.0, -altitude)
@@ -136,7 +136,7 @@ class Pilot(threading.Thread):
         assert self.command(mavlink.MAV_CMD_DO_SET_MODE, custom, *PX4_OFFBOARD) == 0
         self.fly_to(self.target_ned, timeout)
 
-    def fly_to(self, target_ned: tuple[float, float, float], timeout: float = 40.0) -> None:
+    def fly_to(self, target_ned: tuple[float, float, float], timeout: float = 120.0) -> None:
         self.target_ned = target_ned
 
         def near() -> bool:
