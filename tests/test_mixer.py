@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
@@ -25,12 +25,14 @@ A = allocation_matrix(VEHICLE.rotors)
 K_F = VEHICLE.rotors.k_f
 T_MAX = K_F * VEHICLE.rotors.omega_max**2
 WEIGHT = VEHICLE.total_mass * VEHICLE.g
-# The reference LPs' hand-over tolerances between stages, tightest first, up to 10× HiGHS's
-# feasibility tolerance (1e-7): a stage's optimum must be feasible for the next one, and
-# HiGHS may return one that violates its own bounds by up to 1e-7 (hypothesis found u1 = 0,
-# M = (1, 1.2e-7, 0.0625) in airmode infeasible at 1e-7; at 1e-6 the result is 3e-6 from
-# the mixer's, inside the comparison's 1e-5).
-_LP_TOLS = (1e-9, 1e-8, 1e-7, 1e-6)
+# The reference LPs' hand-over tolerances between stages, tightest first, up to HiGHS's
+# feasibility tolerance (1e-7): a stage's optimum must be feasible for the next one.
+_LP_TOLS = (1e-9, 1e-8, 1e-7)
+# A moment component the reference can resolve: well above its tolerances. Below them the
+# LP answers at its tolerance's whim (hypothesis found M_y = 1.2e-7 infeasible at every
+# hand-over, and at a looser one 1.1e-5 N off); negligible components have their own test,
+# against the mixer's answer for the request rounded to zero.
+_RESOLVED_MOMENT = 1e-4
 
 
 def thrust_bounds(vehicle: VehicleParams) -> tuple[float, float]:
@@ -233,11 +235,14 @@ def test_table_matches_the_lexicographic_program(vehicle, airmode, u1, moments):
 @given(
     vehicle=st.sampled_from(VEHICLES),
     u1=st.floats(-20.0, 90.0),
-    moments=st.lists(st.floats(-6.0, 6.0), min_size=3, max_size=3),
+    moments=st.lists(
+        st.floats(-6.0, 6.0).map(lambda m: m if abs(m) >= _RESOLVED_MOMENT else 0.0),
+        min_size=3,
+        max_size=3,
+    ),
     airmode=st.booleans(),
     margin=st.sampled_from([0.0, 0.15, 0.5]),
 )
-@example(vehicle=VEHICLE, u1=0.0, moments=[1.0, 1.192092896e-07, 0.0625], airmode=True, margin=0.0)
 def test_random_requests_match_the_lexicographic_program(vehicle, u1, moments, airmode, margin):
     config = MixerConfig(airmode=airmode, yaw_thrust_margin=margin)
     result = Mixer(vehicle, config).mix(u1, np.array(moments))
