@@ -67,8 +67,11 @@ def test_same_metrics_schema_and_logs(both_runs: tuple) -> None:
     truth = np.load(out / "truth.npy")
     assert truth["t_us"][-1] >= DURATION * 1e6 and truth["answered"][1:].all()
     assert m_udp["links"]["plant"]["rejected"] == {}
-    # every task's error count and last message, both modes (none raised here)
-    assert m_udp["task_errors"].keys() == m_in["task_errors"].keys() >= {"inner", "mixer"}
+    # every task's error count and last message, both modes (none raised here); the FC
+    # process also schedules its ground link's heartbeat and telemetry
+    flight = {"estimator", "commander", "outer", "inner", "mixer"}
+    assert m_in["task_errors"].keys() == flight
+    assert m_udp["task_errors"].keys() == flight | {"heartbeat", "telemetry"}
     for errors in (*m_udp["task_errors"].values(), *m_in["task_errors"].values()):
         assert errors == {"errors": 0, "last_error": ""}
 
