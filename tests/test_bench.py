@@ -31,7 +31,8 @@ def test_quick_sections_write_the_schema(tmp_path, capsys):
     assert rtf["inproc"]["cpu_s_per_sim_s"]["inproc"] > 0.0
     assert {"fc", "plant", "ground"} <= set(rtf["mavlink"]["cpu_s_per_sim_s"])
     assert [t["what"] for t in result["targets"]] == [
-        "forward_dynamics µs", "plant step µs", "RTF II in process", "RTF II MAVLink",
+        "forward_dynamics µs", "plant step µs", "mixer task µs per run", "RTF II in process",
+        "RTF II MAVLink",
     ]  # fmt: skip
     assert all(isinstance(t["met"], bool) for t in result["targets"])
     assert "RTF II mavlink" in capsys.readouterr().out

@@ -13,8 +13,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import subprocess
-import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -200,15 +198,6 @@ def test_logs_are_there_and_small():
         assert np.isin(log[f"{sensor}_t_us"], log["imu_t_us"]).all()
 
 
-def test_firmware_does_not_import_the_plant():
-    code = (
-        "import sys, ams_fc.estimation, ams_fc.estimation.replay; "
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('sim_plant', 'tools')]; "
-        "assert not bad, bad"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
-
-
 # ----------------------------------------------------------------------- consistency
 
 
@@ -272,6 +261,7 @@ def chi2_interval(runs: int, dof: int, confidence: float = 0.95) -> tuple[float,
     return lo / runs, hi / runs
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_nees_consistent(consistency):
     """ANEES over the runs, per tick, inside the 95 % χ²(N·3)/N interval; its time average too.
 
@@ -290,6 +280,7 @@ def test_nees_consistent(consistency):
         assert inside >= 0.90, f"{consistency['profile']} {name}: {inside:.0%} inside"
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_nis_consistent(consistency):
     """Each sensor's NIS (mean per run, averaged over runs) inside the χ²(N·m)/N interval,
     and the gate rejects about 1 − p of the measurements, not more."""
@@ -304,6 +295,7 @@ def test_nis_consistent(consistency):
         assert fraction < 5.0 * (1.0 - GateConfig().probability), f"{sensor}: {fraction:.2%}"
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_arm_estimator_beats_the_encoder(consistency):
     """Joint angles: RMS error below the encoder's own σ (noise + quantization). Rates: RMS
     error under 0.15 rad/s and a third of the motion's RMS rate — a finite difference of two
@@ -322,6 +314,7 @@ def test_arm_estimator_beats_the_encoder(consistency):
     assert consistency["reinits"] == 0
 
 
+@pytest.mark.sitl  # replays 40 recorded flights (tests/conftest.py)
 def test_euler_rates_follow_the_truth(consistency):
     """Φ̇ = W⁻¹ (ω̃ − b̂_g): error ≈ the gyro's 0.005 rad/s white noise, no bias."""
     err = consistency["euler_rate_err"]

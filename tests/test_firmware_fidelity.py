@@ -36,6 +36,7 @@ def _hand_authority(v: VehicleParams) -> np.ndarray:
     return np.array([4 * dt * lever, 4 * dt * lever, 4 * dt * r.km_over_kf])
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "vehicle",
     [
@@ -49,6 +50,7 @@ def test_the_moment_authority_is_the_hand_computed_quad_x(vehicle):
     np.testing.assert_allclose(moment_authority(vehicle), _hand_authority(vehicle), rtol=1e-6)
 
 
+@pytest.mark.unit
 def test_default_vehicle_authority_and_the_scored_ranges():
     """The figures docs/conventions.md quotes: 5.20 / 5.20 / 0.471 N m at hover, so ±1.73 N m roll
     and pitch in II, ±0.8 N m in I (the paper's, already inside), ±0.157 N m yaw in both."""
@@ -64,6 +66,7 @@ def test_default_vehicle_authority_and_the_scored_ranges():
         assert plant_config(load_scenario(name), RunSpec(name, "paper")).disturbance == paper
 
 
+@pytest.mark.unit
 def test_a_larger_drag_torque_ratio_moves_only_the_yaw_range():
     v = VehicleParams()
     stronger = dataclasses.replace(v, rotors=dataclasses.replace(v.rotors, km_over_kf=0.032))
@@ -72,6 +75,7 @@ def test_a_larger_drag_torque_ratio_moves_only_the_yaw_range():
     np.testing.assert_allclose(b[0:2], a[0:2], rtol=1e-9)
 
 
+@pytest.mark.unit
 def test_metrics_record_the_ranges_flown_and_their_authority():
     scenario = load_scenario("II")
     config = plant_config(scenario, RunSpec("II", "firmware"))
@@ -160,6 +164,7 @@ def _short_log() -> ErrorLog:
     return log
 
 
+@pytest.mark.unit
 def test_a_lost_run_has_no_cells_and_says_how_it_ended():
     scenario = load_scenario("II")
     config = plant_config(scenario, RunSpec("II", "firmware"))
@@ -188,6 +193,7 @@ def test_a_lost_run_has_no_cells_and_says_how_it_ended():
     assert "FAILSAFE at t = 2.00 s: Failsafe: geofence" in summary
 
 
+@pytest.mark.unit
 def test_goals_are_the_paper_cells_or_the_floors_at_firmware_fidelity():
     paper = load_scenario("I").paper
     firmware = goals(paper, "firmware")["rms"]
@@ -225,6 +231,7 @@ def test_a_short_firmware_flight_flies_and_meets_its_goals(scenario, duration):
 
 
 # --- 6. the margin rule behind the inner loop's gains ---------------------------------------
+@pytest.mark.unit
 def test_the_default_inner_gains_meet_the_margin_rule_only_with_the_lag_compensated():
     """Phase margin ≥ 30° and gain margin ≥ 8 dB with 3 ms of loop delay on every body axis
     (tools/loop_margins.py); on the bare 20 ms motor the same gains would not be stable
@@ -238,6 +245,7 @@ def test_the_default_inner_gains_meet_the_margin_rule_only_with_the_lag_compensa
     assert bare["roll"].phase_deg < 10.0 and not bare["roll"].meets_rule()
 
 
+@pytest.mark.unit
 def test_the_comparison_table_marks_the_cells_the_adaptive_stack_wins():
     from tools.sitl import comparison_table
 

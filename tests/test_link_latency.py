@@ -114,6 +114,7 @@ def _run(tmp_path: Path, fault: LinkFault | None, watch_s: float) -> tuple[dict,
     return stats, "".join(ground.texts), statuses
 
 
+@pytest.mark.realtime
 def test_a_delay_far_above_the_margin_is_announced(tmp_path: Path) -> None:
     stats, texts, statuses = _run(tmp_path, LinkFault(delay_ms=25.0), watch_s=6.0)
     latency = stats["plant"]["latency"]
@@ -124,6 +125,7 @@ def test_a_delay_far_above_the_margin_is_announced(tmp_path: Path) -> None:
     assert latency["level"] == "CRITICAL" and mavlink.MAV_STATE_CRITICAL in statuses
 
 
+@pytest.mark.realtime
 def test_no_delay_is_not_announced(tmp_path: Path) -> None:
     """No relay (a relay thread starved on a loaded host adds its own delay)."""
     stats, texts, statuses = _run(tmp_path, None, watch_s=4.0)

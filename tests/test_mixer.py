@@ -8,8 +8,6 @@ thrusts, solved with SciPy's HiGHS.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -30,6 +28,11 @@ WEIGHT = VEHICLE.total_mass * VEHICLE.g
 # The reference LPs' hand-over tolerances between stages, tightest first, up to HiGHS's
 # feasibility tolerance (1e-7): a stage's optimum must be feasible for the next one.
 _LP_TOLS = (1e-9, 1e-8, 1e-7)
+# A moment component the reference can resolve: well above its tolerances. Below them the
+# LP answers at its tolerance's whim (hypothesis found M_y = 1.2e-7 infeasible at every
+# hand-over, and at a looser one 1.1e-5 N off); negligible components have their own test,
+# against the mixer's answer for the request rounded to zero.
+_RESOLVED_MOMENT = 1e-4
 
 
 def thrust_bounds(vehicle: VehicleParams) -> tuple[float, float]:
@@ -232,7 +235,11 @@ def test_table_matches_the_lexicographic_program(vehicle, airmode, u1, moments):
 @given(
     vehicle=st.sampled_from(VEHICLES),
     u1=st.floats(-20.0, 90.0),
-    moments=st.lists(st.floats(-6.0, 6.0), min_size=3, max_size=3),
+    moments=st.lists(
+        st.floats(-6.0, 6.0).map(lambda m: m if abs(m) >= _RESOLVED_MOMENT else 0.0),
+        min_size=3,
+        max_size=3,
+    ),
     airmode=st.booleans(),
     margin=st.sampled_from([0.0, 0.15, 0.5]),
 )
@@ -315,17 +322,3 @@ def test_bad_rotor_speeds_and_config_are_refused_by_name():
         Mixer(VEHICLE).unmix(np.array([1.0, float("nan"), 1.0, 1.0]))
     with pytest.raises(ValueError, match=r"^yaw_thrust_margin: "):
         MixerConfig(yaw_thrust_margin=-0.1)
-
-
-def test_a_mix_call_costs_at_most_15_microseconds():
-    mixer = Mixer(VEHICLE)
-    moments = np.array([0.1, -0.2, 0.05])
-    mixer.mix(WEIGHT, moments)  # compile / load the kernel
-    n = 2000
-    best = float("inf")
-    for _ in range(5):  # the best batch: the least disturbed by other load on the machine
-        t0 = time.perf_counter()
-        for _ in range(n):
-            mixer.mix(WEIGHT, moments)
-        best = min(best, (time.perf_counter() - t0) / n)
-    assert best < 15e-6, f"{best * 1e6:.1f} µs per call"

@@ -45,6 +45,7 @@ from sim_plant.plant import Plant, PlantState
 from sim_plant.sensors import SensorProfile
 from tools.drivers import PaperStateSource, measurement
 from tools.goals import Outcome
+from tools.interrupts import ctrl_c_interrupts
 from tools.kernels import warm_kernels
 from tools.metrics import ErrorLog, cell_text, format_table
 from tools.netem import add_fault_options, fault_from_args
@@ -175,6 +176,12 @@ def run_inproc(
         "scored_from_s": score_start,
         "task_cpu_us": {t.name: t.stats.cpu_mean_us for t in firmware.scheduler.tasks},
         "task_runs": {t.name: t.stats.runs for t in firmware.scheduler.tasks},
+        # a task's exceptions (the scheduler counts them, the flight goes on): the count
+        # and the last message, as ams-fc's --stats
+        "task_errors": {
+            t.name: {"errors": t.stats.errors, "last_error": t.stats.last_error}
+            for t in firmware.scheduler.tasks
+        },
         "estimates": _estimates(firmware),
     })  # fmt: skip
     return metrics, log
@@ -360,7 +367,8 @@ def comparison_table(pairs: list[tuple[dict, dict]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        return _main(argv)
+        with ctrl_c_interrupts():  # even started as a background job (SIGINT ignored)
+            return _main(argv)
     except KeyboardInterrupt:  # the children are already stopped (run_mavlink's finally)
         print("ams-sitl: interrupted", file=sys.stderr)
         return 130

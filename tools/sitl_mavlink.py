@@ -59,7 +59,9 @@ from tools.scenario import Scenario, load_scenario
 
 __all__ = ["NetemSpec", "run_mavlink", "stop_process"]
 
-_START_TIMEOUT_S = 60.0  # wall seconds for the processes to find each other
+# Wall seconds for the processes to find each other: a bound against a hang (the FC's
+# start-up alone took 19 s on a machine loaded 5× over).
+_START_TIMEOUT_S = 180.0
 _STALL_TIMEOUT_S = 30.0  # wall seconds without simulated progress
 _POLL_S = 0.2
 _HOST = "127.0.0.1"
@@ -298,6 +300,10 @@ def run_mavlink(
         "scored_from_s": score_start,
         "task_cpu_us": {name: t["cpu_mean_us"] for name, t in stats["tasks"].items()},
         "task_runs": {name: t["runs"] for name, t in stats["tasks"].items()},
+        "task_errors": {
+            name: {"errors": t["errors"], "last_error": t["last_error"]}
+            for name, t in stats["tasks"].items()
+        },
         "links": {"plant": stats["plant"], "ground": stats["ground"]},
     }
     # Where the wall time goes: CPU seconds per simulated second of each process, start-up

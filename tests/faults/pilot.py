@@ -43,6 +43,7 @@ class Pilot(threading.Thread):
         self.streaming = threading.Event()
         self.heartbeats: list[Heartbeat] = []
         self.texts: list[str] = []
+        self.critical_texts: list[str] = []  # STATUSTEXT of severity CRITICAL or worse
         self.position_ned: tuple[float, float, float] | None = None
         self.acks: dict[int, int] = {}
         self._outbox: queue.Queue[mavlink.MAVLink_message] = queue.Queue()
@@ -84,6 +85,8 @@ class Pilot(threading.Thread):
             )
         elif kind == "STATUSTEXT":
             self.texts.append(str(msg.text))
+            if msg.severity <= mavlink.MAV_SEVERITY_CRITICAL:
+                self.critical_texts.append(str(msg.text))
         elif kind == "LOCAL_POSITION_NED":
             self.position_ned = (msg.x, msg.y, msg.z)
         elif kind == "COMMAND_ACK":
@@ -115,7 +118,11 @@ class Pilot(threading.Thread):
         """Has the FC said ``part``? (STATUSTEXT splits long texts into 50-byte chunks.)"""
         return part in "".join(self.texts)
 
-    def take_off(self, altitude: float = 2.0, timeout: float = 40.0) -> None:
+    def critical_seen(self, part: str) -> bool:
+        """Has the FC said ``part`` at severity CRITICAL (or worse)?"""
+        return part in "".join(self.critical_texts)
+
+    def take_off(self, altitude: float = 2.0, timeout: float = 120.0) -> None:
         """Stream, arm (retrying while the pre-arm checks deny), OFFBOARD, climb, settle."""
         self.heartbeat()
         self.target_ned = (0.0, 0.0, -altitude)
@@ -129,7 +136,7 @@ class Pilot(threading.Thread):
         assert self.command(mavlink.MAV_CMD_DO_SET_MODE, custom, *PX4_OFFBOARD) == 0
         self.fly_to(self.target_ned, timeout)
 
-    def fly_to(self, target_ned: tuple[float, float, float], timeout: float = 40.0) -> None:
+    def fly_to(self, target_ned: tuple[float, float, float], timeout: float = 120.0) -> None:
         self.target_ned = target_ned
 
         def near() -> bool:

@@ -94,6 +94,37 @@ def test_imu_loss_stops_the_motors(tmp_path: Path) -> None:
 
 
 @fault(
+    "the position-loop task raises at every run from t = 9 s (ams-fc --task-fault outer@9)",
+    "failed_safe",
+    "the error announced CRITICAL, its traceback on stderr once, counted in --stats; the "
+    "failsafe descends level on the estimate and the attitude loop, disarmed upright",
+)
+def test_a_position_loop_that_keeps_raising_lands_on_what_still_works(tmp_path: Path) -> None:
+    """Fault: the outer (position) task raises at every run from t = 9 s (the test hook
+    ``--task-fault``). Expected: the first error announced (STATUSTEXT CRITICAL, the
+    traceback on stderr), every one counted; after FS_TASK_TO the failsafe lands without
+    the position loop (level, on the estimated vertical speed), touchdown upright, disarm."""
+    with (
+        sitl(tmp_path, fc_args=["--task-fault", "outer@9"]) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.take_off(1.5)
+        p.wait("the error", lambda: p.critical_seen("Firmware task outer error"), timeout=60.0)
+        p.wait("the failsafe", lambda: p.critical_seen("Failsafe: outer task failing"))
+        assert p.text_seen("landing")
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=40.0)
+        time.sleep(1.0)
+    stats = sim.read_stats()  # written at exit: the final counts
+    assert _landed_upright(_truth(tmp_path))
+    outer = stats["tasks"]["outer"]
+    assert outer["errors"] > 0 and "InjectedTaskError" in outer["last_error"]
+    assert all(t["errors"] == 0 for name, t in stats["tasks"].items() if name != "outer")
+    assert stats["firmware_exceptions"] == outer["errors"]
+    stderr = (tmp_path / "fc_stderr.txt").read_text(encoding="utf-8")
+    assert stderr.count("Traceback") == 1 and "InjectedTaskError: outer" in stderr
+
+
+@fault(
     "a setpoint beyond the geofence (FS_GEOF_RAD 1 m), then the kill command in flight",
     "failed_safe",
     "geofence failsafe holds at the fence (< 1.6 m), kill disarms at once",
@@ -145,15 +176,30 @@ def test_arming_is_denied_with_the_reason_while_a_sensor_is_missing(tmp_path: Pa
     "failed_safe",
     "the FC runs on the wall clock, no_imu failsafe terminates, the FC keeps serving",
 )
+@pytest.mark.realtime
 @pytest.mark.parametrize("stall_s", [0.5])
 def test_a_silent_plant_in_real_time_is_a_stale_sensor_failure(
     tmp_path: Path, stall_s: float
 ) -> None:
     """Fault: in real-time mode the plant process freezes (SIGSTOP) for 0.5 s in flight.
     Expected: the FC runs on the wall clock, its estimator reports the IMU stale and the
-    failsafe terminates (nothing to fly on), announced; the FC process survives."""
-    with sitl(tmp_path, realtime=True) as sim, Pilot(sim.ground_ports[0]) as p:
-        p.take_off(1.5)
+    failsafe terminates (nothing to fly on), announced; the FC process survives.
+
+    The flight starts in the air (plant ``--start hover``, FC ``--in-flight``: armed in
+    OFFBOARD as the setpoint stream flows) and the plant freezes 0.3 s later, so what is
+    tested does not hang on how well a real-time flight flies on a loaded machine (a
+    take-off and a settle to 0.1 m first did: a CPU stall can diverge any real-time
+    flight; its quality is tools/bench_realtime.py's business)."""
+    with (
+        sitl(
+            tmp_path, fc_args=["--in-flight"], plant_extra=["--start", "hover"], realtime=True
+        ) as sim,
+        Pilot(sim.ground_ports[0]) as p,
+    ):
+        p.target_ned = (0.0, 0.0, -1.0)  # NED: where the hover start is, 1 m up
+        p.streaming.set()
+        p.wait("the in-flight start", lambda: p.heartbeat().armed, timeout=30.0)
+        time.sleep(0.3)
         sim.plant.send_signal(signal.SIGSTOP)
         try:
             p.wait("the failsafe", lambda: p.text_seen("sensor data stale"), timeout=5.0)
