@@ -1,6 +1,6 @@
 """The lockstep exchange period: how often the plant and the FC trade messages.
 
-The exchange runs at the IMU rate, not the physics rate (architecture.md; PX4's Gazebo and
+The exchange runs at the IMU rate, not the physics rate (docs/conventions.md; PX4's Gazebo and
 jMAVSim bridges exchange at 250 Hz while their physics runs faster): between two exchanges
 the plant integrates the physics steps that fall due with the last command held, as the
 in-process run holds the mixer's output, which changes only at the inner-loop rate.

@@ -1,4 +1,4 @@
-"""The layering (architecture.md): the firmware and the plant know nothing of each other.
+"""The layering (docs/conventions.md): the firmware and the plant know nothing of each other.
 
 ``ams_fc`` and ``sim_plant`` never import each other; ``mavlink_bridge`` and ``ams_common``
 import neither; and none of the four imports ``tools`` (the runners, reports and benchmarks

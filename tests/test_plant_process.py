@@ -36,7 +36,7 @@ VEHICLE = VehicleParams()
 HOVER = VEHICLE.hover_rotor_speed()
 IMU = mm.HIL_SENSOR_ACCEL | mm.HIL_SENSOR_GYRO
 DT_US = 1000
-EXCHANGE_US = 2000  # the lockstep exchange runs at the IMU rate, 500 Hz (architecture.md)
+EXCHANGE_US = 2000  # the lockstep exchange runs at the IMU rate, 500 Hz (docs/conventions.md)
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Policy: (index of the HIL_SENSOR among those received, its time_usec) → delay of the
