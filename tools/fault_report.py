@@ -69,6 +69,7 @@ def _records() -> dict[str, object]:
 
 def run_faults(stress_s: float, select: str | None = None) -> list[FaultResult]:
     os.environ["AMS_STRESS_S"] = repr(stress_s)
+    os.environ["AMS_NETWORK_BAR"] = "1"  # the real-time flights held to their 2× bar
     collector = _Collector()
     args = [str(FAULTS_DIR), "-q", "-p", "no:cacheprovider"]
     if select:

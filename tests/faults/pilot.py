@@ -111,7 +111,17 @@ class Pilot(threading.Thread):
         return self.acks[command]
 
     def heartbeat(self) -> Heartbeat:
-        self.wait("a heartbeat", lambda: bool(self.heartbeats))
+        """The FC's latest HEARTBEAT once it is past its boot: a booting FC heartbeats
+        MAV_STATE_UNINIT from the start (ams_fc/boot.py) and refuses what it cannot serve yet.
+        The bound is against a hang: a loaded machine's first start compiles for minutes."""
+        self.wait(
+            "a heartbeat of the booted FC",
+            lambda: (
+                bool(self.heartbeats)
+                and self.heartbeats[-1].system_status != mavlink.MAV_STATE_UNINIT
+            ),
+            timeout=600.0,
+        )
         return self.heartbeats[-1]
 
     def text_seen(self, part: str) -> bool:
