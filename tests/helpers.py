@@ -87,18 +87,20 @@ class Sitl:
     plant_port: int  # the FC's plant port (where a plant sends)
 
     def read_stats(self) -> dict:
+        """The FC's stats file, once it exists: the FC writes it from the end of its boot
+        (a first start compiles for minutes: the wait is against a hang, not a pace)."""
+        booted = time.monotonic() + 600.0
+        while not self.stats.exists():
+            if time.monotonic() > booted:
+                raise AssertionError(f"{self.stats} never appeared: the FC did not boot")
+            time.sleep(0.2)
         return json.loads(self.stats.read_text())
 
     def wait_stats(self, ok: Callable[[dict], bool], timeout: float = 5.0) -> dict:
         """The FC's stats once ``ok`` holds (the file is rewritten every wall second, so a
         fresh state shows up there a little later); the last read if it never does. The
         file appears once the FC has booted (its warm-up compiles on a first start), so
-        until then the wait is against a hang, not a pace."""
-        booted = time.monotonic() + 600.0
-        while not self.stats.exists():
-            if time.monotonic() > booted:
-                raise AssertionError(f"{self.stats} never appeared: the FC did not boot")
-            time.sleep(0.2)
+        until then the wait is against a hang, not a pace (:meth:`read_stats`)."""
         deadline = time.monotonic() + timeout
         stats = self.read_stats()
         while not ok(stats) and time.monotonic() < deadline:

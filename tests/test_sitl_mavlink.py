@@ -48,7 +48,9 @@ def test_the_flight_over_udp_is_the_in_process_flight(both_runs: tuple) -> None:
     assert dq[0:3].max() < 2e-3, f"position differs by {dq[0:3]} m"
     assert np.rad2deg(dq[3:8]).max() < 1.5, f"angles differ by {np.rad2deg(dq[3:8])} deg"
     for cell in ("X", "Y", "Z", "Xe", "Ye", "Ze"):
-        assert m_udp["rms"][cell] == pytest.approx(m_in["rms"][cell], rel=0.15), cell
+        # 15 %, or 0.1 mm where the cells are a few tenths of a mm (the float32 wire and
+        # the setpoints' arrival tick differ by that much, docs/fc_process.md)
+        assert m_udp["rms"][cell] == pytest.approx(m_in["rms"][cell], rel=0.15, abs=1e-4), cell
 
 
 def test_same_metrics_schema_and_logs(both_runs: tuple) -> None:
@@ -73,10 +75,10 @@ def test_same_metrics_schema_and_logs(both_runs: tuple) -> None:
         assert json.loads((out / stats).read_text())["fast_crc"] is True, stats
     assert m_udp["lockstep_real_time_factor"] > 0
     # every task's error count and last message, both modes (none raised here); the FC
-    # process also schedules its ground link's heartbeat and telemetry
+    # process also schedules its ground link's heartbeat, telemetry and adaptive estimates
     flight = {"estimator", "commander", "outer", "inner", "mixer"}
     assert m_in["task_errors"].keys() == flight
-    assert m_udp["task_errors"].keys() == flight | {"heartbeat", "telemetry"}
+    assert m_udp["task_errors"].keys() == flight | {"heartbeat", "telemetry", "estimates"}
     for errors in (*m_udp["task_errors"].values(), *m_in["task_errors"].values()):
         assert errors == {"errors": 0, "last_error": ""}
 

@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 from pyulog import ULog
 
+from ams_common import rotations
 from ams_common.vehicle import VehicleParams
 from ams_fc import ulog
 from ams_fc import ulog_topics as ut
@@ -188,7 +189,7 @@ def test_an_in_process_flight_logs_every_topic_with_its_in_memory_values(tmp_pat
     assert last("vehicle_local_position", "heading") == f32(-0.7)
     q = [last("vehicle_attitude", f"q[{i}]") for i in range(4)]
     ref = frames.quaternion_nwu_to_ned(
-        frames.quaternion_from_rotation(frames.rotation_from_euler(_state(0).euler))
+        rotations.quaternion_from_rotation(rotations.rotation_from_euler(_state(0).euler))
     )
     assert q == pytest.approx(ref.tolist(), abs=1e-6)
     assert u.get_dataset("ams_commander").data["armed"].tolist() == [0, 1]
@@ -232,7 +233,9 @@ def test_the_fc_process_log_survives_sigkill_and_pyulog_tools_read_it(tmp_path: 
     fc = _FcWithUlog(tmp_path)
     try:
         g = fc.ground
-        g.next("HEARTBEAT", timeout=_START_TIMEOUT_S)
+        # the booted FC: a booting one heartbeats UNINIT and serves no parameters yet
+        booted = lambda m: m.system_status != mavlink.MAV_STATE_UNINIT  # noqa: E731
+        g.next("HEARTBEAT", timeout=_START_TIMEOUT_S, where=booted)
         g.param_set("COM_LND_SPD", 0.7, mavlink.MAV_PARAM_TYPE_REAL32)
         g.next("PARAM_VALUE", where=lambda m: m.param_id == "COM_LND_SPD")
         g.param_set("NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)

@@ -74,8 +74,10 @@ _STATE_LABELS = ("x", "y", "z", "vx", "vy", "vz")
 @dataclass(frozen=True)
 class MracConfig:
     # Defaults for real rotors (docs/firmware.md): the reference model and D̂'s learning rate
-    # together make, about hover, a PID of poles −3.4 ± 6.0j and −1.8 rad/s (the D̂ law adds
+    # together make, about hover, a PID of poles −3.8 ± 4.0j and −1.1 rad/s (the D̂ law adds
     # an integral and a proportional part, Γ_d P G_n), inside the inner loop's 30 rad/s.
+    # Γ_d = 4000 (poles −3.4 ± 6.0j, −1.8) tracks better but threw the hanging arm 80–110° at
+    # an AUTO_LAND touchdown (1500: 1.7°; tests/test_closed_loop.py).
     Q_lqr: Vec6 = param(  # LQR state weights [p, ṗ]
         (6000.0, 6000.0, 6000.0, 300.0, 300.0, 300.0), "Reference-model LQR state weight",
         min=1e-3, max=1e6, labels=_STATE_LABELS,
@@ -90,7 +92,7 @@ class MracConfig:
     )  # fmt: skip
     Gamma_x: float = param(20.0, "State-gain adaptation rate Gamma_x", min=0.0, max=1e5)
     Gamma_r: float = param(20.0, "Reference-gain adaptation rate Gamma_r", min=0.0, max=1e5)
-    Gamma_d: float = param(4000.0, "Disturbance adaptation rate Gamma_d", min=0.0, max=1e6)
+    Gamma_d: float = param(1500.0, "Disturbance adaptation rate Gamma_d", min=0.0, max=1e6)
     sigma_x: float = param(0.1, "e-modification of the state gains sigma_x", min=0.0, max=10.0)
     sigma_r: float = param(0.1, "e-modification of the reference gains sigma_r", min=0.0, max=10.0)
     # σ_D: the leak pulls D̂ toward the *nominal* weight, which is wrong by the mass error;
