@@ -93,8 +93,12 @@ class Pilot(threading.Thread):
             self.acks[int(msg.command)] = int(msg.result)
 
     # -- the test thread ----------------------------------------------------------------------
-    def wait(self, what: str, done: Callable[[], bool], timeout: float = 30.0) -> float:
-        """Wall seconds until ``done()``; AssertionError naming ``what`` after ``timeout``."""
+    def wait(self, what: str, done: Callable[[], bool], timeout: float = 300.0) -> float:
+        """Wall seconds until ``done()``; AssertionError naming ``what`` after ``timeout``.
+
+        The flights are lockstep, so what is awaited comes after so many *simulated*
+        seconds; on a loaded machine lockstep runs well below real time, and the default
+        bound is against a hang, not a pace."""
         t0 = time.monotonic()
         while not done():
             if time.monotonic() - t0 > timeout:

@@ -68,7 +68,7 @@ def test_mocap_loss_lands_on_the_estimate(tmp_path: Path) -> None:
         p.take_off(1.5)
         p.wait("the failsafe", lambda: p.text_seen("sensor data stale (no_aiding"))
         assert p.text_seen("landing")
-        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=40.0)
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed)
         time.sleep(1.0)
     assert _landed_upright(_truth(tmp_path))
 
@@ -112,7 +112,7 @@ def test_a_position_loop_that_keeps_raising_lands_on_what_still_works(tmp_path: 
         p.wait("the error", lambda: p.critical_seen("Firmware task outer error"), timeout=60.0)
         p.wait("the failsafe", lambda: p.critical_seen("Failsafe: outer task failing"))
         assert p.text_seen("landing")
-        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=40.0)
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed)
         time.sleep(1.0)
     stats = sim.read_stats()  # written at exit: the final counts
     assert _landed_upright(_truth(tmp_path))
