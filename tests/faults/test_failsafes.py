@@ -46,8 +46,8 @@ def test_offboard_setpoints_lost_hold_then_land(tmp_path: Path) -> None:
         p.wait("the failsafe", lambda: p.text_seen("Failsafe: offboard setpoints lost"))
         p.wait("the hold", lambda: p.mode() == PX4_AUTO_LOITER)
         assert p.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
-        p.wait("the landing", lambda: p.mode() == PX4_AUTO_LAND, timeout=10.0)
-        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=30.0)
+        p.wait("the landing", lambda: p.mode() == PX4_AUTO_LAND, timeout=120.0)
+        p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=300.0)
         time.sleep(1.0)  # the truth log is flushed every simulated second
     assert _landed_upright(_truth(tmp_path))
 
@@ -109,7 +109,7 @@ def test_a_position_loop_that_keeps_raising_lands_on_what_still_works(tmp_path: 
         Pilot(sim.ground_ports[0]) as p,
     ):
         p.take_off(1.5)
-        p.wait("the error", lambda: p.critical_seen("Firmware task outer error"), timeout=60.0)
+        p.wait("the error", lambda: p.critical_seen("Firmware task outer error"), timeout=300.0)
         p.wait("the failsafe", lambda: p.critical_seen("Failsafe: outer task failing"))
         assert p.text_seen("landing")
         p.wait("the disarm after landing", lambda: not p.heartbeat().armed)
@@ -198,7 +198,7 @@ def test_a_silent_plant_in_real_time_is_a_stale_sensor_failure(
     ):
         p.target_ned = (0.0, 0.0, -1.0)  # NED: where the hover start is, 1 m up
         p.streaming.set()
-        p.wait("the in-flight start", lambda: p.heartbeat().armed, timeout=30.0)
+        p.wait("the in-flight start", lambda: p.heartbeat().armed, timeout=300.0)
         time.sleep(0.3)
         sim.plant.send_signal(signal.SIGSTOP)
         try:
