@@ -14,10 +14,10 @@ from ams_common import rigid_body as rb
 from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 from tools.goals import Outcome
-from tools.scenario import CELLS, PaperTable
+from tools.scenario import CELLS
 from tools.trajectory import Reference
 
-__all__ = ["ErrorLog", "cell_text", "format_table", "summary"]
+__all__ = ["ErrorLog", "cell_text", "format_table"]
 
 _ANGLE_CELLS = ("phi", "theta", "psi", "zeta1", "zeta2")
 
@@ -119,20 +119,6 @@ class ErrorLog:
             "rms": {c: float(v) for c, v in zip(CELLS, rms, strict=True)},
             "max": {c: float(v) for c, v in zip(CELLS, worst, strict=True)},
         }
-
-
-def summary(metrics: dict, paper: PaperTable | None) -> dict[str, dict[str, bool]]:
-    """Per cell: at or below the paper's value? (a cell without a value meets nothing)"""
-    if paper is None:
-        return {}
-    return {
-        kind: {
-            c: metrics[kind][c] is not None and metrics[kind][c] <= getattr(paper, kind)[c]
-            for c in CELLS
-            if c in getattr(paper, kind)
-        }
-        for kind in ("rms", "max")
-    }
 
 
 def cell_text(value: float | None, width: int = 9) -> str:

@@ -12,7 +12,7 @@ from ams_common.vehicle import VehicleParams, moment_authority
 from sim_plant.config import PlantConfig
 from sim_plant.wind import DisturbanceConfig
 from tools.goals import Outcome, goals, meets
-from tools.metrics import ErrorLog, summary
+from tools.metrics import ErrorLog
 from tools.scenario import CELLS, Scenario
 
 __all__ = ["AUTHORITY_FRACTION", "RunSpec", "plant_config", "run_metrics", "scored_disturbance"]
@@ -153,7 +153,9 @@ def run_metrics(
         "paper_table": dataclasses.asdict(scenario.paper) if scenario.paper else None,
         "goal": goal,
         "meets_goal": meets(cells, goal),
-        "at_or_below_paper": summary(cells, scenario.paper),
+        "at_or_below_paper": (
+            meets(cells, goals(scenario.paper, "paper")) if scenario.paper else {}
+        ),
         "disturbance": disturbance_record(config, spec.fidelity),
         **extra,
     }
