@@ -42,6 +42,12 @@ Rules (PX4's, with PX4's parameter names in brackets):
   the feet carry the weight). Once landed (slow and still for ``landed_time_s``) the
   vehicle disarms after ``disarm_after_land_s`` [COM_DISARM_LAND]. "Landed" ends when
   the take-off starts, or when the armed vehicle moves faster than 3 × ``landed_speed``.
+  Without position aiding (``no_aiding``) the estimated velocity is IMU dead reckoning
+  whose error grows with time, so — as PX4's land detector ignores vertical and horizontal
+  movement without an altitude or position lock — contact and stillness are read from the
+  commanded thrust instead: below ``landed_thrust`` of the hover thrust (PX4's low-throttle
+  test) with the body turning slower than ``landed_rotation`` [LNDMC_ROT_MAX]. A landing
+  that is under way stays one: a further failsafe that lands does not restart it.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from typing import Literal
 import numpy as np
 
 from ams_common.typed_config import require_positive
+from ams_fc.estimation.health import FLAG_NO_AIDING
 from ams_fc.failsafe import FailsafeConfig, FailsafeMonitor, Failure
 from ams_fc.params import param
 from ams_fc.topics import TrajectorySetpoint, VehicleState
@@ -160,6 +167,14 @@ class CommanderConfig:
         0.1, "Landed detection speed", "m/s", min=0.01, max=1.0
     )
     landed_time_s: float = param(1.0, "Landed detection time", "s", min=0.05, max=10.0)
+    # Without position aiding: a descent the ground stops drives the thrust down (PX4:
+    # 30 % of the way from idle to hover is "low throttle", with idle ≈ 0 here).
+    landed_thrust: float = param(
+        0.3, "Landed detection thrust without aiding (fraction of hover)", min=0.01, max=1.0
+    )
+    landed_rotation_deg: float = param(  # [LNDMC_ROT_MAX]
+        20.0, "Landed detection body rate", "deg/s", min=1.0, max=360.0
+    )
     contact_gap: float = param(  # see the module's rules
         0.1, "Ground contact gap under the landing reference", "m", min=0.01, max=1.0
     )
@@ -181,6 +196,8 @@ class CommanderConfig:
             "landed_speed",
             "landed_time_s",
             "contact_gap",
+            "landed_thrust",
+            "landed_rotation_deg",
         ):
             require_positive(getattr(self, name), name)  # fmt: skip
         require_positive(self.hold_before_land_s, "hold_before_land_s", allow_zero=True)
@@ -311,19 +328,25 @@ class Commander:
         self._fail(failure.text, failure.action, now_us)
 
     # -- the task ------------------------------------------------------------------------
-    def update(self, now_us: int, state: VehicleState) -> TrajectorySetpoint | None:
+    def update(
+        self, now_us: int, state: VehicleState, thrust_ratio: float | None = None
+    ) -> TrajectorySetpoint | None:
         """The setpoint to fly now, or None when the outputs must be off (disarmed).
 
-        While :attr:`idle` the setpoint is what the vehicle would fly once it takes off;
-        whether it asks for the take-off decides the take-off state."""
-        sp = self._setpoint(now_us, state)
+        ``thrust_ratio``: the last commanded collective thrust over the hover thrust (PX4's
+        land detector reads the thrust setpoint); None when unknown. While :attr:`idle` the
+        setpoint is what the vehicle would fly once it takes off; whether it asks for the
+        take-off decides the take-off state."""
+        sp = self._setpoint(now_us, state, thrust_ratio)
         if sp is not None:
             self._update_takeoff(now_us, state, sp)
         return sp
 
-    def _setpoint(self, now_us: int, state: VehicleState) -> TrajectorySetpoint | None:
+    def _setpoint(
+        self, now_us: int, state: VehicleState, thrust_ratio: float | None
+    ) -> TrajectorySetpoint | None:
         self._last_state = state
-        self._detect_landed(now_us, state)
+        self._detect_landed(now_us, state, thrust_ratio)
         if not self.armed:
             return None
         c = self.config
@@ -421,7 +444,11 @@ class Commander:
         if action == "terminate":
             self.disarm(force=True)
             self.failsafe = text
-        elif action == "land" or self.mode is FlightMode.AUTO_LAND:  # a hold never stops a landing
+        elif self.mode is FlightMode.AUTO_LAND:
+            # A landing under way goes on from where it is: re-entering would re-anchor the
+            # descent at the estimate, and a hold never stops a landing.
+            self.failsafe = text
+        elif action == "land":
             self._enter(FlightMode.AUTO_LAND, now_us, failsafe=text)
         else:  # hold, hold_then_land
             self._enter(FlightMode.AUTO_LOITER, now_us, failsafe=text)
@@ -449,9 +476,23 @@ class Commander:
             return "no valid position estimate"
         return None
 
-    def _detect_landed(self, now_us: int, state: VehicleState) -> None:
+    def _detect_landed(self, now_us: int, state: VehicleState, thrust_ratio: float | None) -> None:
         c = self.config
-        still = float(np.linalg.norm(state.velocity)) < c.landed_speed
+        speed = float(np.linalg.norm(state.velocity))
+        if FLAG_NO_AIDING in state.flags:
+            # Dead reckoning: the velocity says nothing after a while; the thrust and the
+            # gyro do (module docstring). A low thrust in a landing is the ground carrying
+            # the weight; moving is never declared from the estimate.
+            low_thrust = thrust_ratio is not None and thrust_ratio < c.landed_thrust
+            turning = float(np.linalg.norm(state.omega_body)) > np.radians(c.landed_rotation_deg)
+            still = stopped = below_reference = low_thrust and not turning
+            moving = False
+        else:
+            still = speed < c.landed_speed
+            stopped = abs(float(state.velocity[2])) < c.landed_speed
+            gap = None if self._land_z is None else state.position[2] - self._land_z
+            below_reference = gap is not None and gap > c.contact_gap
+            moving = speed > 3.0 * c.landed_speed
         descending_or_idle = self.mode is FlightMode.AUTO_LAND or not self.armed
         if still and descending_or_idle:
             self._still_since_us = (
@@ -460,10 +501,7 @@ class Commander:
         else:
             self._still_since_us = None
         self.ground_contact = (
-            self.armed
-            and self._land_z is not None
-            and abs(float(state.velocity[2])) < c.landed_speed
-            and state.position[2] - self._land_z > c.contact_gap
+            self.armed and self._land_z is not None and stopped and below_reference
         )
         was_landed = self.landed
         flying = self.takeoff_state is TakeoffState.FLIGHT and self.mode in (
@@ -472,7 +510,6 @@ class Commander:
         )
         # Moving faster than 3× the still speed while armed is flight, whatever the mode
         # (a hold after a lift-off, a landing started in the air).
-        moving = float(np.linalg.norm(state.velocity)) > 3.0 * c.landed_speed
         if self.armed and (flying or moving):
             self.landed = False
         elif (

@@ -322,7 +322,9 @@ class Firmware:
         state = self.topics.vehicle_state.latest
         if state is None:
             return
-        sp = self.commander.update(now_us, state)
+        wrench = self.topics.wrench_setpoint.latest
+        hover = self.vehicle.total_mass * self.vehicle.g
+        sp = self.commander.update(now_us, state, None if wrench is None else wrench.thrust / hover)
         if sp is not None:
             self.topics.trajectory_setpoint.publish(sp)
 

@@ -145,6 +145,52 @@ def test_stale_sensors_in_offboard_land_and_say_so() -> None:
     assert c.set_mode(FlightMode.POSCTL, t + 600_000).accepted and c.failsafe is None
 
 
+def test_without_aiding_the_landing_is_detected_on_the_thrust_not_the_drifting_velocity():
+    """Dead reckoning after the aiding is lost: the estimated velocity drifts (here 0.3 m/s,
+    3× the still speed), so — PX4's land detector without a position lock — the ground is
+    the commanded thrust falling under landed_thrust of hover with the body not turning."""
+    c, t = _flying()
+    drifting = _state(flags={"no_aiding"}, velocity=(0.2, 0.0, 0.22))
+    t = _fly(c, t, 0.5, drifting)
+    assert c.mode is FlightMode.AUTO_LAND
+    for _ in range(300):  # descending: the thrust near hover is flight, however slow
+        t += TICK
+        c.update(t, drifting, thrust_ratio=0.9)
+    assert not c.on_ground and c.armed
+    turning = _state(flags={"no_aiding"}, velocity=(0.2, 0.0, 0.22))
+    object.__setattr__(turning, "omega_body", np.radians([0.0, 0.0, 30.0]))
+    for _ in range(200):  # a low thrust while spinning at 30 deg/s is no landing
+        t += TICK
+        c.update(t, turning, thrust_ratio=0.1)
+    assert not c.landed
+    for _ in range(20):
+        t += TICK
+        c.update(t, drifting, thrust_ratio=0.1)
+    assert c.ground_contact and not c.landed
+    for _ in range(100 + 200 + 5):  # landed_time_s, then disarm_after_land_s
+        t += TICK
+        c.update(t, drifting, thrust_ratio=0.1)
+    assert "Landing detected" in c.events and not c.armed
+
+
+def test_a_second_landing_failsafe_goes_on_with_the_landing_under_way():
+    """A failure that lands while a landing is flown (the estimate stops converging after
+    the aiding is lost) is announced, and the descent goes on from where it is."""
+    c, t = _flying(FailsafeConfig(estimator_timeout=0.1))
+    t = _fly(c, t, 0.5, _state(flags={"no_aiding"}, velocity=(0.0, 0.0, -0.5)))
+    assert c.mode is FlightMode.AUTO_LAND
+    descending = _state(flags={"no_aiding"}, velocity=(0.0, 0.0, -0.5))
+    t_before = t + TICK
+    before = c.update(t_before, descending)
+    unconverged = _state(flags={"no_aiding", "not_converged"}, velocity=(0.0, 0.0, -0.5))
+    t = _fly(c, t_before, 0.3, unconverged)
+    assert "not_converged" in c.failsafe and c.mode is FlightMode.AUTO_LAND
+    after = c.update(t, unconverged)
+    # the same descent, on at MPC_LAND_SPEED, not re-anchored at the estimate
+    expected = before.position[2] - 0.5 * (t - t_before) * 1e-6
+    assert after.position[2] == pytest.approx(expected, abs=1e-9)
+
+
 def test_the_geofence_holds_and_terminate_cuts_the_motors() -> None:
     c, t = _flying(FailsafeConfig(geofence_radius=3.0))
     t = _fly(c, t, 0.1, _state((3.5, 0.0, 2.0)))

@@ -8,9 +8,10 @@ COMMAND_ACK are recorded), streams the offboard position target at 20 Hz while
 from __future__ import annotations
 
 import queue
+import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from pymavlink import mavutil
@@ -34,8 +35,10 @@ class Heartbeat:
 
 
 class Pilot(threading.Thread):
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, watch: Sequence[subprocess.Popen] = ()) -> None:
+        """Listen on ``port``; ``watch``: the processes flown (their exit ends any wait)."""
         super().__init__(daemon=True)
+        self._watched = tuple(watch)
         self.conn = mavutil.mavlink_connection(
             f"udpin:{HOST}:{port}", source_system=245, source_component=190
         )
@@ -101,6 +104,12 @@ class Pilot(threading.Thread):
         bound is against a hang, not a pace."""
         t0 = time.monotonic()
         while not done():
+            ended = [proc for proc in self._watched if proc.poll() is not None]
+            if ended:  # a crashed process answers nothing: say so now, not at the bound
+                codes = ", ".join(
+                    f"{' '.join(map(str, p.args[:2]))} → {p.returncode}" for p in ended
+                )
+                raise AssertionError(f"waiting for {what}: process ended ({codes})")
             if time.monotonic() - t0 > timeout:
                 raise AssertionError(f"timed out waiting for {what}; FC said {self.texts[-8:]}")
             time.sleep(0.02)

@@ -40,7 +40,10 @@ def test_offboard_setpoints_lost_hold_then_land(tmp_path: Path) -> None:
     """Fault: the ground's setpoint stream stops in flight. Expected (PX4's COM_OBL_RC_ACT
     hold-then-land): after COM_OF_LS_TO 1 s a failsafe holds (AUTO.LOITER, CRITICAL) for
     COM_HLD_B_LND, then lands and disarms."""
-    with sitl(tmp_path, params={"COM_HLD_B_LND": 1.0}) as sim, Pilot(sim.ground_ports[0]) as p:
+    with (
+        sitl(tmp_path, params={"COM_HLD_B_LND": 1.0}) as sim,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
+    ):
         p.take_off(2.0)
         p.streaming.clear()
         p.wait("the failsafe", lambda: p.text_seen("Failsafe: offboard setpoints lost"))
@@ -63,7 +66,7 @@ def test_mocap_loss_lands_on_the_estimate(tmp_path: Path) -> None:
     AUTO.LAND flown on the IMU-propagated estimate, touchdown upright, disarm."""
     with (
         sitl(tmp_path, plant_extra=["--sensor-fault", "mocap@9"]) as sim,
-        Pilot(sim.ground_ports[0]) as p,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
     ):
         p.take_off(1.5)
         p.wait("the failsafe", lambda: p.text_seen("sensor data stale (no_aiding"))
@@ -84,7 +87,7 @@ def test_imu_loss_stops_the_motors(tmp_path: Path) -> None:
     flight termination (motors off, disarmed), announced, CRITICAL."""
     with (
         sitl(tmp_path, plant_extra=["--sensor-fault", "imu@9"]) as sim,
-        Pilot(sim.ground_ports[0]) as p,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
     ):
         p.take_off(1.5)
         p.wait("the termination", lambda: p.text_seen("terminating (motors off)"))
@@ -106,7 +109,7 @@ def test_a_position_loop_that_keeps_raising_lands_on_what_still_works(tmp_path: 
     the position loop (level, on the estimated vertical speed), touchdown upright, disarm."""
     with (
         sitl(tmp_path, fc_args=["--task-fault", "outer@9"]) as sim,
-        Pilot(sim.ground_ports[0]) as p,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
     ):
         p.take_off(1.5)
         p.wait("the error", lambda: p.critical_seen("Firmware task outer error"), timeout=300.0)
@@ -135,7 +138,7 @@ def test_geofence_holds_and_kill_stops_the_motors(tmp_path: Path) -> None:
     fence, CRITICAL, then disarmed at once although flying."""
     with (
         sitl(tmp_path, params={"FS_GEOF_RAD": 1.0}) as sim,
-        Pilot(sim.ground_ports[0]) as p,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
     ):
         p.take_off(1.5)
         p.target_ned = (3.0, 0.0, -1.5)
@@ -160,7 +163,7 @@ def test_arming_is_denied_with_the_reason_while_a_sensor_is_missing(tmp_path: Pa
     DENIED and a STATUSTEXT naming the stale aiding; the vehicle stays disarmed."""
     with (
         sitl(tmp_path, plant_extra=["--sensor-fault", "mocap@0"]) as sim,
-        Pilot(sim.ground_ports[0]) as p,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
     ):
         p.heartbeat()
         time.sleep(1.5)  # the estimator has had time to converge, were mocap there
@@ -194,7 +197,7 @@ def test_a_silent_plant_in_real_time_is_a_stale_sensor_failure(
         sitl(
             tmp_path, fc_args=["--in-flight"], plant_extra=["--start", "hover"], realtime=True
         ) as sim,
-        Pilot(sim.ground_ports[0]) as p,
+        Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as p,
     ):
         p.target_ned = (0.0, 0.0, -1.0)  # NED: where the hover start is, 1 m up
         p.streaming.set()

@@ -161,7 +161,7 @@ def test_lockstep_plant_link_cut_is_a_clear_failure(tmp_path: Path) -> None:
     plant = ["--fc", f"{HOST}:{relay_port}", "--timeout", "0.05", "--resends", "3"]
     with sitl(tmp_path, plant_extra=plant) as sim:
         relay = Relay((HOST, relay_port), (HOST, sim.plant_port), LinkFault(), LinkFault())
-        with relay.running(), Pilot(sim.ground_ports[0]) as pilot:
+        with relay.running(), Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as pilot:
             pilot.heartbeat()
             sim.wait_stats(lambda s: s["sim_time_us"] > 1_000_000, timeout=30.0)
             cut = LinkFault(loss=1.0)
