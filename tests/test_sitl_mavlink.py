@@ -120,8 +120,10 @@ def test_the_real_time_mode_flies_and_measures_the_tasks_lateness(tmp_path: Path
     rt = metrics["realtime"]
     inner = rt["tasks"]["inner"]
     assert inner["period_us"] == 2000
-    # 500 Hz over 6 s at most; periods a backlog superseded are skipped, so fewer
-    assert 0 < inner["runs"] <= DURATION * 500 + 1
+    # 500 Hz over the FC's time at most — the flight's 6 s and the moments it serves the
+    # ground on its own clock after the plant has ended; a backlog's periods are skipped
+    fc_time_s = json.loads((tmp_path / "fc_stats.json").read_text())["sim_time_us"] * 1e-6
+    assert 0 < inner["runs"] <= fc_time_s * 500 + 1
     assert inner["late_p99_us"] >= 0.0 and inner["late_max_us"] >= 0.0 and inner["overruns"] >= 0
     assert set(rt["plant_step_lateness_us"]) == {"mean_us", "p99_us", "max_us"}
     assert rt["plant_steps"] == 6001 and rt["plant_answers"] > 0

@@ -143,9 +143,11 @@ def test_lockstep_plant_link_loss_recovers_by_resending(tmp_path: Path) -> None:
     truth = np.load(tmp_path / "truth.npy")
     assert truth["answered"].all()  # lockstep: no step was taken without its answer
     plant = json.loads((tmp_path / "plant_stats.json").read_text())["process"]
-    # A step needs a resend when its HIL_SENSOR or its answer is lost: 1 − 0.9² = 19 %
-    # (a few more when the loaded FC answers later than 5 ms; their late answers are stale).
-    assert 0.12 * len(truth) < plant["resends"] < 0.4 * len(truth), plant
+    # An exchange (one per IMU sample, every second physics step) needs a resend when its
+    # HIL_SENSOR or its answer is lost: 1 − 0.9² = 19 % (a few more when the loaded FC
+    # answers later than 5 ms; their late answers are stale).
+    exchanges = plant["answers"]
+    assert 0.12 * exchanges < plant["resends"] < 0.4 * exchanges, plant
     assert metrics["rms"]["Z"] < 0.05 and metrics["rms"]["X"] < 0.05  # it flew the circle
 
 
@@ -161,8 +163,8 @@ def test_lockstep_plant_link_cut_is_a_clear_failure(tmp_path: Path) -> None:
     plant = ["--fc", f"{HOST}:{relay_port}", "--timeout", "0.05", "--resends", "3"]
     with sitl(tmp_path, plant_extra=plant) as sim:
         relay = Relay((HOST, relay_port), (HOST, sim.plant_port), LinkFault(), LinkFault())
-        with relay.running(), Pilot(sim.ground_ports[0], (sim.fc, sim.plant)) as pilot:
-            pilot.heartbeat()
+        with relay.running(), Pilot(sim.ground_ports[0], (sim.fc,)) as pilot:
+            pilot.heartbeat()  # the plant's exit is the point: only the FC is watched
             sim.wait_stats(lambda s: s["sim_time_us"] > 1_000_000, timeout=30.0)
             cut = LinkFault(loss=1.0)
             relay.set_faults(cut, cut)
