@@ -136,6 +136,13 @@ class CommanderConfig:
     offboard_loss_timeout: float = param(  # [COM_OF_LOSS_T]
         1.0, "Offboard setpoint loss timeout", "s", min=0.05, max=60.0
     )
+    # Beyond PX4 (which flies a setpoint from its arrival): a SET_POSITION_TARGET_LOCAL_NED
+    # whose time_boot_ms is in the vehicle's clock and at most this old is flown from its
+    # stamp, carried forward along its own velocity and acceleration (ams_fc/gcs/setpoints.py).
+    offboard_stamp_max: float = param(
+        0.3, "Offboard setpoint stamp age flown from the stamp (0: from arrival)", "s",
+        min=0.0, max=1.0,
+    )  # fmt: skip
     offboard_loss_action: Literal["hold_then_land", "land", "hold"] = param(
         "hold_then_land", "Offboard loss action"
     )
@@ -201,6 +208,7 @@ class CommanderConfig:
         ):
             require_positive(getattr(self, name), name)  # fmt: skip
         require_positive(self.hold_before_land_s, "hold_before_land_s", allow_zero=True)
+        require_positive(self.offboard_stamp_max, "offboard_stamp_max", allow_zero=True)
         require_positive(self.disarm_after_land_s, "disarm_after_land_s", allow_zero=True)
         require_positive(self.spoolup_time, "spoolup_time", allow_zero=True)
 

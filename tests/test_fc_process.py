@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -32,9 +34,11 @@ from ams_fc.gcs import (
     PX4_SITL_HOME,
     GroundLink,
     GroundProtocol,
+    boot_ms_to_us,
     int32_from_param_float,
     offboard_setpoint,
     param_float_from_int32,
+    stamped_time,
 )
 from ams_fc.topics import VehicleState
 from mavlink_bridge import messages as mm
@@ -488,6 +492,43 @@ def _hover_state(yaw: float = 0.0) -> VehicleState:
         joint_angles=np.zeros(2),
         joint_rates=np.zeros(2),
     )
+
+
+@given(
+    now_ms=st.integers(0, 2**33), age_ms=st.integers(-2000, 2000), max_age_ms=st.integers(0, 1000)
+)
+def test_a_stamp_in_the_vehicle_clock_is_the_setpoints_time_within_its_bound(
+    now_ms: int, age_ms: int, max_age_ms: int
+) -> None:
+    """The stamp is the setpoint's time when 0 ≤ age ≤ COM_OF_STAM_MX (uint32 ms on the
+    wire, so modulo 2³²) and after boot; else the arrival, as PX4 flies every setpoint."""
+    now_us = now_ms * 1000 + 437  # between two ms
+    stamp_us = boot_ms_to_us((now_ms - age_ms) % 2**32, now_us)
+    t = stamped_time(stamp_us, now_us, max_age_ms * 1e-3)
+    if 0 <= age_ms <= now_ms and age_ms * 1000 + 437 <= max_age_ms * 1000:
+        assert t == (now_ms - age_ms) * 1000
+    else:
+        assert t == now_us
+
+
+def test_a_stamped_setpoint_is_flown_along_its_trajectory_from_its_stamp(inproc) -> None:
+    """A setpoint 40 ms old on arrival (the ground link's delay) is the setpoint of its
+    stamp: carried to now along its velocity and acceleration it is where the reference
+    is now; with the stamp bound at 0 (PX4's reading) it is flown 40 ms late."""
+    fw = inproc.fw
+    fw.advance_to(2_000_000)
+    r0, v, a = 1.0, 0.5, 0.2  # north: the reference at the stamp, NED
+    msg = _target(POS_VEL & ~0x01C0, x=r0, vx=v, afx=a)  # position, velocity, acceleration
+    msg.time_boot_ms = 1960
+    inproc.exchange(msg)
+    sp = fw.commander.latest_offboard_setpoint
+    assert sp.t_us == 1_960_000
+    assert sp.at(2_000_000).position[0] == pytest.approx(r0 + v * 0.04 + 0.5 * a * 0.04**2)
+    fw.params.set("COM_OF_STAM_MX", 0.0)
+    msg.time_boot_ms = 1970  # newer, accepted; flown from its arrival
+    inproc.exchange(msg)
+    sp = fw.commander.latest_offboard_setpoint
+    assert sp.t_us == 2_000_000 and sp.at(2_000_000).position[0] == pytest.approx(r0)
 
 
 def test_setpoint_type_masks_as_px4_reads_them() -> None:

@@ -33,7 +33,7 @@ from ams_fc.gcs.context import (
 )
 from ams_fc.gcs.parameters import int32_from_param_float, param_float_from_int32
 from ams_fc.gcs.protocol import GroundProtocol
-from ams_fc.gcs.setpoints import offboard_setpoint
+from ams_fc.gcs.setpoints import boot_ms_to_us, offboard_setpoint, stamped_time
 from ams_fc.gcs.telemetry import CAPABILITIES
 
 __all__ = [
@@ -45,7 +45,9 @@ __all__ = [
     "GroundProtocol",
     "Home",
     "Rejections",
+    "boot_ms_to_us",
     "int32_from_param_float",
     "offboard_setpoint",
     "param_float_from_int32",
+    "stamped_time",
 ]

@@ -5,6 +5,17 @@ bits mean *ignore*, LOCAL_NED and BODY_NED frames) into the firmware's NWU
 :class:`~ams_fc.topics.TrajectorySetpoint`; :class:`OffboardInput` keeps what the next
 setpoint continues from (the previous setpoint, the latest arm joint reference) and pushes
 the result to the firmware. Rejections are counted and announced through the context.
+
+**Time-stamped setpoints (beyond PX4).** PX4 ignores ``time_boot_ms`` and flies a setpoint
+from its arrival, so a setpoint 50 ms late on the ground link is flown 50 ms late. Here a
+stamp in the vehicle's own clock (what ``ams-ground`` sends: the vehicle time of the
+telemetry it evaluated the reference for) that is no older than ``COM_OF_STAM_MX`` makes
+the setpoint's time its stamp (and an ``ARM_SP``'s ``time_usec`` the joint reference's):
+every loop then evaluates it at its own time along its
+velocity and acceleration (:meth:`~ams_fc.topics.TrajectorySetpoint.at`), and the delay and
+jitter of the link drop out of the flight. A stamp in the future, older than the bound, or
+of another clock (MAVSDK stamps its own uptime) is flown from its arrival, as PX4 does; the
+stream's freshness (COM_OF_LOSS_T) is always judged by the arrival.
 """
 
 from __future__ import annotations
@@ -22,7 +33,7 @@ from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 
-__all__ = ["OffboardInput", "SenderClock", "offboard_setpoint"]
+__all__ = ["OffboardInput", "SenderClock", "boot_ms_to_us", "offboard_setpoint", "stamped_time"]
 
 
 # An offboard setpoint older than this is not extended (velocity integration, yaw rate):
@@ -71,6 +82,20 @@ class SenderClock:
             return False  # forgotten: a new stream
         behind = (self.time_boot_ms - time_boot_ms) % (1 << 32)
         return 0 < behind < 1 << 31
+
+
+def stamped_time(stamp_us: int, now_us: int, max_age_s: float) -> int:
+    """The setpoint's time on the FC clock (µs): its stamp when that is in the vehicle's
+    clock — after boot, 0 to ``max_age_s`` before now — else ``now_us``, its arrival
+    (module docstring)."""
+    return stamp_us if stamp_us >= 0 and 0 <= now_us - stamp_us <= max_age_s * 1e6 else now_us
+
+
+def boot_ms_to_us(time_boot_ms: int, now_us: int) -> int:
+    """A uint32 ``time_boot_ms`` as µs on the FC clock: the latest time ≤ now it can mean
+    (the wire's ms wrap every 49.7 days; before boot it is negative)."""
+    now_ms = now_us // 1000
+    return (now_ms - (now_ms - time_boot_ms) % (1 << 32)) * 1000
 
 
 def _wrap_pi(angle: float) -> float:
@@ -222,6 +247,10 @@ class OffboardInput:
         self._arm_sp: tuple[int, mm.ArmSetpoint] | None = None
         self._senders: dict[tuple[int, int], SenderClock] = {}
 
+    @property
+    def _stamp_max(self) -> float:
+        return self.ctx.fw.params.config.commander.offboard_stamp_max
+
     def _fresh_previous(self, now_us: int) -> TrajectorySetpoint | None:
         sp = self._last_sp
         if sp is None or not 0 <= now_us - sp.t_us <= _ANCHOR_MAX_AGE_US:
@@ -237,7 +266,8 @@ class OffboardInput:
         if self._arm_sp is not None:
             t, arm = self._arm_sp
             dt = (now_us - t) * 1e-6
-            if 0.0 <= dt <= _ANCHOR_MAX_AGE_US * 1e-6:
+            # (dt < 0: a stamped setpoint's time precedes the ARM_SP's arrival)
+            if abs(dt) <= _ANCHOR_MAX_AGE_US * 1e-6:
                 angles = arm.angles + arm.rates * dt + 0.5 * arm.accelerations * dt * dt
                 return angles, arm.rates + arm.accelerations * dt, np.array(arm.accelerations)
             return np.array(arm.angles), zero, zero
@@ -265,9 +295,10 @@ class OffboardInput:
             return
         state = self.ctx.fw.topics.vehicle_state.latest
         previous = self._fresh_previous(now)
+        t_sp = stamped_time(boot_ms_to_us(stamp, now), now, self._stamp_max)
         try:
             sp = offboard_setpoint(
-                msg, now, state, previous, self._joint_reference(now, state, previous)
+                msg, t_sp, state, previous, self._joint_reference(t_sp, state, previous)
             )
         except FieldError as err:
             self.ctx.reject(link, err, "Offboard setpoint")
@@ -287,7 +318,7 @@ class OffboardInput:
             self.ctx.reject(link, err, "Arm setpoint")
             return
         now = self.ctx.now_us
-        self._arm_sp = (now, arm)
+        self._arm_sp = (stamped_time(arm.t_us, now, self._stamp_max), arm)
         last, t_last = self._last_sp, self._last_position_us
         if last is not None and t_last is not None and 0 <= now - t_last <= _MERGE_WINDOW_US:
             angles, rates, accels = self._joint_reference(now, None, None)
