@@ -71,7 +71,8 @@ def run_faults(stress_s: float, select: str | None = None) -> list[FaultResult]:
     os.environ["AMS_STRESS_S"] = repr(stress_s)
     os.environ["AMS_NETWORK_BAR"] = "1"  # the real-time flights held to their 2× bar
     collector = _Collector()
-    args = [str(FAULTS_DIR), "-q", "-p", "no:cacheprovider"]
+    # serial (-n 0): the real-time flights are held to their bar, not shared with a neighbour
+    args = [str(FAULTS_DIR), "-q", "-p", "no:cacheprovider", "-n", "0"]
     if select:
         args += ["-k", select]
     pytest.main(args, plugins=[collector])
