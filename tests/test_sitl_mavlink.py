@@ -127,6 +127,10 @@ def test_the_real_time_mode_flies_and_measures_the_tasks_lateness(tmp_path: Path
     assert inner["late_p99_us"] >= 0.0 and inner["late_max_us"] >= 0.0 and inner["overruns"] >= 0
     assert set(rt["plant_step_lateness_us"]) == {"mean_us", "p99_us", "max_us"}
     assert rt["plant_steps"] == 6001 and rt["plant_answers"] > 0
-    assert metrics["rms"].keys() == metrics["max"].keys() and all(
-        np.isfinite(v) for v in metrics["rms"].values()
-    )  # scored, however it flew
+    # scored, however it flew: finite cells if flown, else null cells and the outcome said
+    assert metrics["rms"].keys() == metrics["max"].keys()
+    if metrics["outcome"] == "flown":
+        assert all(np.isfinite(v) for v in metrics["rms"].values())
+    else:
+        assert all(v is None for v in metrics["rms"].values())
+        assert metrics["failsafe"] or metrics["lost"], metrics["outcome"]
