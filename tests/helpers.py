@@ -3,6 +3,7 @@ real `ams-fc` + `ams-plant` pair for the tests that drive standard ground tools.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import math
@@ -13,9 +14,10 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import tomli_w
@@ -72,6 +74,22 @@ def command(name: str, module: str) -> list[str]:
     """The installed console script, else ``python -m module``."""
     exe = shutil.which(name)
     return [exe] if exe else [sys.executable, "-m", module]
+
+
+T = TypeVar("T")
+
+
+async def first(stream: AsyncIterator[T], ok: Callable[[T], bool], timeout: float) -> T:
+    """The first item of a MAVSDK subscription (either binding) satisfying ``ok``, within
+    ``timeout`` s."""
+
+    async def scan() -> T:
+        async for item in stream:
+            if ok(item):
+                return item
+        raise AssertionError("the stream ended")
+
+    return await asyncio.wait_for(scan(), timeout)
 
 
 @dataclass

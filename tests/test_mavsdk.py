@@ -21,18 +21,15 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import pytest
 
-from tests.helpers import HOST, ArmCompanion, Sitl, free_tcp_port, sitl
+from tests.helpers import HOST, ArmCompanion, Sitl, first, free_tcp_port, sitl
 
 mavsdk = pytest.importorskip("mavsdk_grpc")
 from mavsdk_grpc.offboard import PositionNedYaw  # noqa: E402
-
-T = TypeVar("T")
 
 JOINTS = (math.radians(20.0), math.radians(30.0))
 REACH_M = 0.2  # a setpoint counts as reached within this distance ...
@@ -42,18 +39,6 @@ PHASE_TIMEOUT_S = 40.0  # wall-clock bound of each phase (lockstep runs near rea
 TOUCHDOWN_Z_M = 0.45  # truth body height on its feet: 0.40 m (config/default.toml's gear)
 LAND_DETECT_S = 15.0  # COM_LNDD_T + COM_DIS_LND = 3 s simulated, with margin
 ESTIMATE_DRIFT_M = 0.3  # estimate this far from the truth on the ground: it has drifted
-
-
-async def first(stream: AsyncIterator[T], ok: Callable[[T], bool], timeout: float) -> T:
-    """The first item of a MAVSDK stream satisfying ``ok``, within ``timeout`` s."""
-
-    async def scan() -> T:
-        async for item in stream:
-            if ok(item):
-                return item
-        raise AssertionError("the stream ended")
-
-    return await asyncio.wait_for(scan(), timeout)
 
 
 def distance_ned(pv: Any, target: tuple[float, float, float]) -> float:

@@ -22,22 +22,19 @@ import math
 import os
 import subprocess
 import time
-from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import pytest
 
 from mavlink_bridge.transport import free_udp_ports
-from tests.helpers import HOST, ArmCompanion, Sitl, command, sitl, stop_process
+from tests.helpers import HOST, ArmCompanion, Sitl, command, first, sitl, stop_process
 
 masync = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.component_type import ComponentType  # noqa: E402
-
-T = TypeVar("T")
 
 JOINTS = (math.radians(20.0), math.radians(30.0))  # scenario I's, as tests/test_mavsdk.py
 POINTS_NED = ((0.0, 0.0, -2.0), (1.0, 0.0, -2.0))
@@ -47,18 +44,6 @@ DISCOVERY_S = 5.0  # the issue's bound, from the FC's start
 LAND_SIM_S = 8.0  # land() from 2 m to disarmed, simulated seconds
 PHASE_TIMEOUT_S = 60.0  # wall-clock bound of each phase (lockstep runs near real time)
 BOOT_TIMEOUT_S = 900.0  # the FC loads (or, on a cold numba cache, compiles) before it is armable
-
-
-async def first(stream: AsyncIterator[T], ok: Callable[[T], bool], timeout: float) -> T:
-    """The first item of a MAVSDK subscription satisfying ``ok``, within ``timeout`` s."""
-
-    async def scan() -> T:
-        async for item in stream:
-            if ok(item):
-                return item
-        raise AssertionError("the stream ended")
-
-    return await asyncio.wait_for(scan(), timeout)
 
 
 def _mavsdk() -> Any:
