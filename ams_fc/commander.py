@@ -46,7 +46,7 @@ Rules (PX4's, with PX4's parameter names in brackets):
   whose error grows with time, so — as PX4's land detector ignores vertical and horizontal
   movement without an altitude or position lock — contact and stillness are read from the
   commanded thrust instead: below ``landed_thrust`` of the hover thrust (PX4's low-throttle
-  test) with the body turning slower than ``landed_rotation`` [LNDMC_ROT_MAX]. A landing
+  test) with the body turning slower than ``landed_rotation_deg`` [LNDMC_ROT_MAX]. A landing
   that is under way stays one: a further failsafe that lands does not restart it.
 """
 
@@ -486,7 +486,6 @@ class Commander:
 
     def _detect_landed(self, now_us: int, state: VehicleState, thrust_ratio: float | None) -> None:
         c = self.config
-        speed = float(np.linalg.norm(state.velocity))
         if FLAG_NO_AIDING in state.flags:
             # Dead reckoning: the velocity says nothing after a while; the thrust and the
             # gyro do (module docstring). A low thrust in a landing is the ground carrying
@@ -496,6 +495,7 @@ class Commander:
             still = stopped = below_reference = low_thrust and not turning
             moving = False
         else:
+            speed = float(np.linalg.norm(state.velocity))
             still = speed < c.landed_speed
             stopped = abs(float(state.velocity[2])) < c.landed_speed
             gap = None if self._land_z is None else state.position[2] - self._land_z

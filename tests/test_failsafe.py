@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -157,8 +159,7 @@ def test_without_aiding_the_landing_is_detected_on_the_thrust_not_the_drifting_v
         t += TICK
         c.update(t, drifting, thrust_ratio=0.9)
     assert not c.on_ground and c.armed
-    turning = _state(flags={"no_aiding"}, velocity=(0.2, 0.0, 0.22))
-    object.__setattr__(turning, "omega_body", np.radians([0.0, 0.0, 30.0]))
+    turning = dataclasses.replace(drifting, omega_body=np.radians([0.0, 0.0, 30.0]))
     for _ in range(200):  # a low thrust while spinning at 30 deg/s is no landing
         t += TICK
         c.update(t, turning, thrust_ratio=0.1)
