@@ -36,12 +36,14 @@ Rules (PX4's, with PX4's parameter names in brackets):
 - Takeoff climbs to a given local height, or ``takeoff_altitude`` [MIS_TAKEOFF_ALT] above
   the point where it was commanded (PX4: above home, which PX4 sets at arming).
 - Land descends at ``land_speed`` [MPC_LAND_SPEED]. Ground contact (PX4's first land
-  detector stage): the vehicle stopped descending while the landing reference went on
-  ``contact_gap`` below it; from then on :attr:`Commander.on_ground` tells the
-  controllers to level and stop pushing sideways (the thrust direction means nothing once
-  the feet carry the weight). Once landed (slow and still for ``landed_time_s``) the
-  vehicle disarms after ``disarm_after_land_s`` [COM_DISARM_LAND]. "Landed" ends when
-  the take-off starts, or when the armed vehicle moves faster than 3 × ``landed_speed``.
+  detector stage): the vehicle stopped descending (slower than half ``land_speed``, PX4's
+  ``max_climb_rate``) while its thrust fell below ``landed_thrust`` of hover or the
+  landing reference went on ``contact_gap`` below it; from then on
+  :attr:`Commander.on_ground` tells the controllers to level and stop pushing sideways
+  (the thrust direction means nothing once the feet carry the weight). Once landed (slow
+  and still for ``landed_time_s``) the vehicle disarms after ``disarm_after_land_s``
+  [COM_DISARM_LAND]. "Landed" ends when the take-off starts, or when the armed vehicle
+  moves faster than 3 × ``landed_speed``.
   Without position aiding (``no_aiding``) the estimated velocity is IMU dead reckoning
   whose error grows with time, so — as PX4's land detector ignores vertical and horizontal
   movement without an altitude or position lock — contact and stillness are read from the
@@ -174,10 +176,11 @@ class CommanderConfig:
         0.1, "Landed detection speed", "m/s", min=0.01, max=1.0
     )
     landed_time_s: float = param(1.0, "Landed detection time", "s", min=0.05, max=10.0)
-    # Without position aiding: a descent the ground stops drives the thrust down (PX4:
-    # 30 % of the way from idle to hover is "low throttle", with idle ≈ 0 here).
+    # A descent the ground stops drives the thrust down (PX4: 30 % of the way from idle to
+    # hover is "low throttle", with idle ≈ 0 here): ground contact in a landing, and
+    # without position aiding the landed test itself.
     landed_thrust: float = param(
-        0.3, "Landed detection thrust without aiding (fraction of hover)", min=0.01, max=1.0
+        0.3, "Landed detection low thrust (fraction of hover)", min=0.01, max=1.0
     )
     landed_rotation_deg: float = param(  # [LNDMC_ROT_MAX]
         20.0, "Landed detection body rate", "deg/s", min=1.0, max=360.0
@@ -486,20 +489,27 @@ class Commander:
 
     def _detect_landed(self, now_us: int, state: VehicleState, thrust_ratio: float | None) -> None:
         c = self.config
+        low_thrust = thrust_ratio is not None and thrust_ratio < c.landed_thrust
         if FLAG_NO_AIDING in state.flags:
             # Dead reckoning: the velocity says nothing after a while; the thrust and the
             # gyro do (module docstring). A low thrust in a landing is the ground carrying
             # the weight; moving is never declared from the estimate.
-            low_thrust = thrust_ratio is not None and thrust_ratio < c.landed_thrust
             turning = float(np.linalg.norm(state.omega_body)) > np.radians(c.landed_rotation_deg)
             still = stopped = below_reference = low_thrust and not turning
             moving = False
         else:
             speed = float(np.linalg.norm(state.velocity))
             still = speed < c.landed_speed
-            stopped = abs(float(state.velocity[2])) < c.landed_speed
+            # Stopped by the ground: slower than half the landing speed (PX4's land
+            # detector's max_climb_rate), not the landed test's stillness — the touchdown's
+            # bounce reads as 0.1–0.15 m/s on the estimate and must not end the contact.
+            stopped = abs(float(state.velocity[2])) < 0.5 * c.land_speed
             gap = None if self._land_z is None else state.position[2] - self._land_z
-            below_reference = gap is not None and gap > c.contact_gap
+            # PX4's ground contact: "low throttle" or "hit ground" (here: left above the
+            # landing reference), either with no vertical movement. The thrust is the
+            # faster sign: a stiff vertical loop drops it within 50 ms of the touchdown,
+            # long before the reference is a gap below.
+            below_reference = low_thrust or (gap is not None and gap > c.contact_gap)
             moving = speed > 3.0 * c.landed_speed
         descending_or_idle = self.mode is FlightMode.AUTO_LAND or not self.armed
         if still and descending_or_idle:

@@ -14,7 +14,7 @@ from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 from ams_fc.control.command_filter import CommandFilter, CommandFilterConfig
 from ams_fc.control.inner_adaptive import InnerLoopConfig, NonlinearAdaptiveController
-from ams_fc.control.input_transform import body_moments, collective_thrust
+from ams_fc.control.input_transform import body_moments, collective_thrust, limit_force
 from ams_fc.control.mrac import (
     MracConfig,
     MracController,
@@ -128,6 +128,37 @@ def test_small_angle_formula_agrees_for_small_tilts():
         np.testing.assert_allclose(small, exact, atol=1e-4)
     # and its sign convention: a force north (+x) at ψ = 0 needs a positive pitch
     assert desired_attitude(np.array([1.0, 0.0, 29.0]), 0.0, "small_angle", 1.0)[1] > 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, 3, elements=st.floats(-60, 60)), st.floats(0.1, 1.4))
+def test_the_limited_force_lifts_and_keeps_within_the_tilt_limit(u, tilt_max):
+    """Vertical first: the lift never below the floor, the tilt never beyond the limit, the
+    horizontal direction kept, and a force inside both limits left as it is."""
+    min_lift = 2.4
+    f = limit_force(u, min_lift, tilt_max)
+    assert f[2] == max(u[2], min_lift)
+    assert np.hypot(f[0], f[1]) <= f[2] * np.tan(tilt_max) * (1 + 1e-12)
+    assert np.hypot(f[0], f[1]) <= np.hypot(u[0], u[1]) * (1 + 1e-12)
+    assert np.cross(f[0:2], u[0:2]) == pytest.approx(0.0, abs=1e-9)  # same direction
+    if u[2] >= min_lift and np.hypot(u[0], u[1]) <= u[2] * np.tan(tilt_max):
+        np.testing.assert_array_equal(f, u)
+
+
+def test_a_force_pulling_down_commands_a_level_attitude_not_the_tilt_limit():
+    """A stiff vertical loop whose descent the ground stopped asks u_z < 0; its direction
+    points below the horizon, which a clip at the tilt limit turned into ±35° flipping with
+    the horizontal noise (the touchdown that threw the arm). The floored lift keeps the
+    attitude the small horizontal force asks for."""
+    mrac = MracController(MASS, 9.81, 0.01)
+    X = np.array([0.0, 0.0, 0.40, 0.0, 0.0, 0.0])
+    r = np.array([0.001, 0.0, 0.15, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0])  # reference 25 cm below
+    out = mrac.update(X, r, 0.0)
+    assert out.force[2] == pytest.approx(0.1 * MASS * 9.81)  # MRAC_MIN_LIFT of the weight
+    assert out.euler_d[1] == pytest.approx(np.arctan2(out.force[0], out.force[2]))
+    assert np.degrees(np.abs(out.euler_d[0:2])).max() < 5.0  # 1 mm asks for 2°, not 35°
+    unlimited = np.arctan2(out.force[0], -1.0)  # what the raw u (pulling down) would point
+    assert abs(unlimited) > np.radians(90.0)
 
 
 # -- input transform (eq. (18), errata 4) ------------------------------------------------

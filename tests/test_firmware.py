@@ -185,6 +185,34 @@ def test_ground_contact_is_declared_when_the_descent_stops_under_the_landing_ref
     assert c.landed and "Landing detected" in c.events
 
 
+def test_ground_contact_on_the_collapsing_thrust_and_kept_through_the_touchdown_bounce():
+    """PX4's "low throttle" sign: a stiff vertical loop drops the thrust within tens of ms
+    of the touchdown, long before the reference is ``contact_gap`` below — contact is
+    declared then. And the bounce (0.1–0.15 m/s on the estimate) does not end it: "stopped"
+    is slower than half the landing speed (PX4's max_climb_rate), not the landed test's
+    stillness."""
+    c = Commander(CommanderConfig(contact_gap=0.1, landed_thrust=0.3, land_speed=0.5))
+    c.update(0, _state(0))
+    c.arm(0)
+    assert c.set_mode(FlightMode.AUTO_LAND, 0).accepted
+    t = 0
+    for _ in range(200):  # 2 s down with the reference at hover thrust
+        t += 10_000
+        c.update(t, _state(t, z=2.0 - 0.5e-6 * t, vz=-0.5), thrust_ratio=1.0)
+    assert not c.on_ground
+    z = 2.0 - 0.5e-6 * t
+    t += 10_000
+    c.update(t, _state(t, z=z, vz=0.12), thrust_ratio=0.8)  # stopped, the thrust still up
+    assert not c.ground_contact
+    for vz in (0.09, 0.14, -0.12, 0.05):  # the loop cut the thrust; the feet bounce
+        t += 10_000
+        c.update(t, _state(t, z=z, vz=vz), thrust_ratio=0.1)
+        assert c.ground_contact, vz
+    t += 10_000
+    c.update(t, _state(t, z=z + 0.1, vz=0.4), thrust_ratio=0.1)  # climbing: not on the ground
+    assert not c.ground_contact
+
+
 def test_disarm_is_refused_in_the_air_unless_forced():
     c = Commander()
     c.update(0, _state(0))

@@ -41,6 +41,7 @@ from ams_common import rigid_body as rb
 from ams_common.rotations import quat_from_euler, rotation
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
+from ams_fc.control.input_transform import limit_force
 from ams_fc.params import param
 from ams_fc.topics import AttitudeSetpoint, TrajectorySetpoint, VehicleState, WrenchSetpoint
 
@@ -302,14 +303,9 @@ class BaselinePositionController:
             vel_sp - state.velocity, state.velocity, dt, hold=hold
         )
         force = self._mass * (acc + self._g * _E3)
-        # Vertical first, like PX4: keep the lift, cut the horizontal part to the tilt limit.
-        force[2] = max(force[2], cfg.min_lift * self._mass * self._g)
         if hold:
             force[0:2] = 0.0
-        horizontal = math.hypot(force[0], force[1])
-        limit = force[2] * math.tan(cfg.tilt_max)
-        if horizontal > limit:
-            force[0:2] *= limit / horizontal
+        force = limit_force(force, cfg.min_lift * self._mass * self._g, cfg.tilt_max)
 
         phi_d, theta_d = desired_tilt(force, sp.yaw)
         R = rotation(*state.euler)

@@ -16,7 +16,26 @@ from numba import njit
 
 from ams_common import rigid_body as rb
 
-__all__ = ["body_moments", "collective_thrust"]
+__all__ = ["body_moments", "collective_thrust", "limit_force"]
+
+
+def limit_force(force_world: np.ndarray, min_lift: float, tilt_max: float) -> np.ndarray:
+    """The world force a multicopter can point its thrust along, vertical first (PX4's
+    ``ControlMath`` order): the lift floored at ``min_lift`` (N, [MPC_THR_MIN]) so that the
+    thrust direction stays defined and points up, then the horizontal part cut, direction
+    kept, to what ``tilt_max`` (rad, [MPC_TILTMAX_AIR]) allows at that lift.
+
+    Without the floor a force that asks to pull *down* (u_z ≤ 0 — a stiff vertical loop
+    once the ground stops a descent) has no attitude: its tilt is ±180° and a clip at the
+    tilt limit flips between +35° and −35° with the noise.
+    """
+    force = force_world.copy()
+    force[2] = max(float(force[2]), min_lift)
+    horizontal = float(np.hypot(force[0], force[1]))
+    limit = force[2] * np.tan(tilt_max)
+    if horizontal > limit:
+        force[0:2] *= limit / horizontal
+    return force
 
 
 def collective_thrust(force_world: np.ndarray, euler: np.ndarray, min_cos_tilt: float) -> float:

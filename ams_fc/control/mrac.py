@@ -52,6 +52,7 @@ from numba import njit
 from scipy.linalg import expm, solve_continuous_are, solve_continuous_lyapunov
 
 from ams_common.typed_config import require, require_positive
+from ams_fc.control.input_transform import limit_force
 from ams_fc.params import param
 
 __all__ = [
@@ -112,6 +113,10 @@ class MracConfig:
         "exact", "Attitude from the force: exact inversion or small angle (eq. (33))"
     )
     max_tilt_deg: float = param(35.0, "Maximum commanded tilt", "deg", min=5.0, max=80.0)
+    # [MPC_THR_MIN] u's lift is floored at this fraction of the nominal weight before its
+    # direction becomes the attitude (input_transform.limit_force): after a touchdown the
+    # vertical loop asks to pull down, a force no attitude can point.
+    min_lift: float = param(0.1, "Minimum lift (fraction of the weight)", min=0.01, max=0.99)
 
     def __post_init__(self) -> None:
         for name in ("Q_lqr", "R_lqr", "Q_lyap"):
@@ -122,6 +127,7 @@ class MracConfig:
         require_positive(self.gain_floor, "gain_floor", allow_zero=True)
         require_positive(self.disturbance_max, "disturbance_max")
         require(0.0 < self.max_tilt_deg < 90.0, "max_tilt_deg", "must be in (0, 90)")
+        require(0.0 < self.min_lift < 1.0, "min_lift", "must be in (0, 1)")
 
 
 @dataclass(frozen=True)
@@ -208,6 +214,7 @@ class MracController:
         self.design = d = MracDesign.build(nominal_mass, c)
         self.dt = dt
         self._gravity_comp = np.array([0.0, 0.0, nominal_mass * g])
+        self._min_lift = c.min_lift * nominal_mass * g
         self._PG = d.P @ d.G_n  # (6, 3)
         # Exact ZOH discretization of the reference model (26).
         n, m = d.G_m.shape
@@ -265,6 +272,7 @@ class MracController:
             c.leak_to == "nominal", bool(adapt), self.dt,
         )  # fmt: skip
         self.K_x_hat, self.K_r_hat, self.D_hat = K_x, K_r, D
+        u = limit_force(u, self._min_lift, self._max_tilt)
         euler_d = desired_attitude(
             u, yaw if yaw_now is None else yaw_now, c.attitude, self._max_tilt
         )
