@@ -206,21 +206,7 @@ def test_goals_are_the_paper_cells_or_the_floors_at_firmware_fidelity():
 
 
 # --- 5. the flights -----------------------------------------------------------------------------
-@pytest.mark.parametrize(
-    ("scenario", "duration"),
-    [
-        ("I", 15.0),
-        ("II", 13.0),
-        pytest.param(
-            "pickup", 15.0,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known: Z 5.1 mm against pickup's 4 mm floor at MRAC_GAM_D 1500, the "
-                "landing-safe value (docs/firmware.md); 4000 met it and threw the arm at touchdown",
-            ),
-        ),
-    ],
-)  # fmt: skip
+@pytest.mark.parametrize(("scenario", "duration"), [("I", 15.0), ("II", 13.0), ("pickup", 15.0)])
 def test_a_short_firmware_flight_flies_and_meets_its_goals(scenario, duration):
     """10 s of each scenario's scored window at `firmware` fidelity (the full seed sweep is
     `ams-campaign`'s, docs/results.md): it flies to the end and every RMS cell meets

@@ -48,7 +48,11 @@ class AdaptivePositionController:
         sp = sp.at(state.t_us)
         X = np.concatenate([state.position, state.velocity])
         r = np.concatenate([sp.position, sp.velocity, sp.acceleration])
-        out = self.mrac.update(X, r, sp.yaw, yaw_now=float(state.euler[2]), adapt=not hold)
+        ahead = sp.at(state.t_us + round(dt * 1e6))
+        r_next = np.concatenate([ahead.position, ahead.velocity, ahead.acceleration])
+        out = self.mrac.update(
+            X, r, sp.yaw, yaw_now=float(state.euler[2]), adapt=not hold, r_next=r_next
+        )
         force, euler_d = out.force, out.euler_d
         if hold:
             force = np.array([0.0, 0.0, max(float(force[2]), 0.0)])

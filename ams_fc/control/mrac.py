@@ -62,6 +62,7 @@ __all__ = [
     "MracOutput",
     "desired_attitude",
     "e_modification_step",
+    "first_order_hold",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -75,12 +76,13 @@ _STATE_LABELS = ("x", "y", "z", "vx", "vy", "vz")
 @dataclass(frozen=True)
 class MracConfig:
     # Defaults for real rotors (docs/firmware.md): the reference model and D̂'s learning rate
-    # together make, about hover, a PID of poles −3.8 ± 4.0j and −1.1 rad/s (the D̂ law adds
+    # together make, about hover, a PID of poles −5.1 ± 4.4j and −2.2 rad/s (the D̂ law adds
     # an integral and a proportional part, Γ_d P G_n), inside the inner loop's 30 rad/s.
-    # Γ_d = 4000 (poles −3.4 ± 6.0j, −1.8) tracks better but threw the hanging arm 80–110° at
-    # an AUTO_LAND touchdown (1500: 1.7°; tests/test_closed_loop.py).
+    # The earlier 6000/300 with Γ_d 1500 (−4.1 ± 3.6j, −1.1) missed pickup's Z floor; the
+    # stiffer loop needed a touchdown that does not throw the arm (min_lift below, and the
+    # commander's ground contact): tests/test_closed_loop.py lands it.
     Q_lqr: Vec6 = param(  # LQR state weights [p, ṗ]
-        (6000.0, 6000.0, 6000.0, 300.0, 300.0, 300.0), "Reference-model LQR state weight",
+        (10000.0, 10000.0, 10000.0, 800.0, 800.0, 800.0), "Reference-model LQR state weight",
         min=1e-3, max=1e6, labels=_STATE_LABELS,
     )  # fmt: skip
     R_lqr: Vec3 = param(  # LQR input weights (per N²)
@@ -93,7 +95,7 @@ class MracConfig:
     )  # fmt: skip
     Gamma_x: float = param(20.0, "State-gain adaptation rate Gamma_x", min=0.0, max=1e5)
     Gamma_r: float = param(20.0, "Reference-gain adaptation rate Gamma_r", min=0.0, max=1e5)
-    Gamma_d: float = param(1500.0, "Disturbance adaptation rate Gamma_d", min=0.0, max=1e6)
+    Gamma_d: float = param(6000.0, "Disturbance adaptation rate Gamma_d", min=0.0, max=1e6)
     sigma_x: float = param(0.1, "e-modification of the state gains sigma_x", min=0.0, max=10.0)
     sigma_r: float = param(0.1, "e-modification of the reference gains sigma_r", min=0.0, max=10.0)
     # σ_D: the leak pulls D̂ toward the *nominal* weight, which is wrong by the mass error;
@@ -216,13 +218,7 @@ class MracController:
         self._gravity_comp = np.array([0.0, 0.0, nominal_mass * g])
         self._min_lift = c.min_lift * nominal_mass * g
         self._PG = d.P @ d.G_n  # (6, 3)
-        # Exact ZOH discretization of the reference model (26).
-        n, m = d.G_m.shape
-        block = np.zeros((n + m, n + m))
-        block[:n, :n] = d.F_m
-        block[:n, n:] = d.G_m
-        phi = expm(block * dt)
-        self._Ad, self._Bd = phi[:n, :n], phi[:n, n:]
+        self._Ad, self._Bd, self._Bd1 = first_order_hold(d.F_m, d.G_m, dt)
         self._K_x_radius = c.gain_radius * (np.abs(d.K_x) + c.gain_floor)
         self._K_r_radius = c.gain_radius * (np.abs(d.K_r) + c.gain_floor)
         self._max_tilt = np.deg2rad(c.max_tilt_deg)
@@ -231,6 +227,7 @@ class MracController:
         self._kernel_constants = (
             d.F_m[3:6].copy(), d.G_m[3:6].copy(), self._PG,
             np.ascontiguousarray(self._Ad), np.ascontiguousarray(self._Bd),
+            np.ascontiguousarray(self._Bd1),
             d.K_x, d.K_r, self._gravity_comp,
             d.K_x - self._K_x_radius, d.K_x + self._K_x_radius,
             d.K_r - self._K_r_radius, d.K_r + self._K_r_radius,
@@ -254,8 +251,14 @@ class MracController:
         yaw: float,
         yaw_now: float | None = None,
         adapt: bool = True,
+        r_next: np.ndarray | None = None,
     ) -> MracOutput:
         """X = [p, ṗ] (6,) estimated; r = [r_p, ṙ_p, r̈_p] (9,); ψ* (rad).
+
+        ``r_next``: the reference one step ahead (9,), which the reference model is
+        propagated toward (a first-order hold); without it r is held over the step, and
+        X_m — which the adaptive laws make the vehicle follow — lags a moving reference by
+        half a step (5 ms at 100 Hz: 1.5 mm on scenario I's 0.3 m/s circle).
 
         ``yaw_now``, the current ψ, is the yaw φ_d and θ_d are solved for: what has to be
         right is the thrust direction, and Euler angles point it only together with the
@@ -268,7 +271,8 @@ class MracController:
         if self.X_m is None:
             self.X_m = X.copy()
         u, accel_ref, e, K_x, K_r, D, self.X_m = _mrac_step(
-            X, r, self.X_m, self.K_x_hat, self.K_r_hat, self.D_hat, self._kernel_constants,
+            X, r, r if r_next is None else r_next, self.X_m, self.K_x_hat, self.K_r_hat,
+            self.D_hat, self._kernel_constants,
             c.leak_to == "nominal", bool(adapt), self.dt,
         )  # fmt: skip
         self.K_x_hat, self.K_r_hat, self.D_hat = K_x, K_r, D
@@ -281,15 +285,16 @@ class MracController:
 
 
 @njit(cache=True)
-def _mrac_step(X, r, X_m, K_x_hat, K_r_hat, D_hat, constants, leak_to_nominal, adapt, dt):
-    """Eqs. (28)–(31) with the projection, and one step of the reference model; returns
+def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, constants, leak_to_nominal, adapt, dt):
+    """Eqs. (28)–(31) with the projection, and one step of the reference model (26) with r
+    going linearly to ``r_next`` over the step (exact for a ramp); returns
     (u, the reference acceleration, e, K̂_x⁺, K̂_r⁺, D̂⁺, X_m⁺) (the estimates unchanged
     unless ``adapt``).
 
     Compiled because at 100 Hz its few dozen small products were numpy's per-call
     overhead; ``@`` is the same BLAS, ‖e‖ is √(e·e) as np.linalg.norm computes it.
     """
-    (F_m_v, G_m_v, PG, Ad, Bd, K_x0, K_r0, D0, K_x_lo, K_x_hi, K_r_lo, K_r_hi, D_lo, D_hi,
+    (F_m_v, G_m_v, PG, Ad, Bd, Bd1, K_x0, K_r0, D0, K_x_lo, K_x_hi, K_r_lo, K_r_hi, D_lo, D_hi,
      gammas, sigmas) = constants  # fmt: skip
     e = X - X_m
     u = K_x_hat.T @ X + K_r_hat.T @ r + D_hat  # eq. (28)
@@ -309,4 +314,24 @@ def _mrac_step(X, r, X_m, K_x_hat, K_r_hat, D_hat, constants, leak_to_nominal, a
         K_x_hat = np.clip(K_x, K_x_lo, K_x_hi)
         K_r_hat = np.clip(K_r, K_r_lo, K_r_hi)
         D_hat = np.clip(D, D_lo, D_hi)
-    return u, accel_ref, e, K_x_hat, K_r_hat, D_hat, Ad @ X_m + Bd @ r
+    return u, accel_ref, e, K_x_hat, K_r_hat, D_hat, Ad @ X_m + Bd @ r + Bd1 @ (r_next - r)
+
+
+def first_order_hold(
+    F: np.ndarray, G: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A_d, B_d, B_d1) of ẋ = F x + G r(s) with r going linearly from r_k to r_{k+1} over
+    [0, dt]: x_{k+1} = A_d x_k + B_d r_k + B_d1 (r_{k+1} − r_k), exactly, where
+    B_d = ∫₀^dt e^{F(dt−s)} G ds (the zero-order hold's) and B_d1 = ∫₀^dt e^{F(dt−s)} G s/dt ds.
+
+    Both from one matrix exponential: the augmented state z = [x, r, ṙ] with ṙ constant
+    obeys ż = [[F, G, 0], [0, 0, I], [0, 0, 0]] z, and the top-right block of its
+    exponential multiplies ṙ = (r_{k+1} − r_k)/dt.
+    """
+    n, m = G.shape
+    block = np.zeros((n + 2 * m, n + 2 * m))
+    block[:n, :n] = F
+    block[:n, n : n + m] = G
+    block[n : n + m, n + m :] = np.eye(m)
+    phi = expm(block * dt)
+    return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m :] / dt
