@@ -21,6 +21,7 @@ from ams_fc.control.mrac import (
     MracDesign,
     desired_attitude,
     e_modification_step,
+    first_order_hold,
 )
 from ams_fc.control.regressor import regressor, theta_of
 from sim_plant import dynamics
@@ -104,6 +105,41 @@ def test_mrac_hover_equilibrium_and_gravity_sign():
     out = mrac.update(X, np.concatenate([X[0:3], np.zeros(6)]), 0.0)
     np.testing.assert_allclose(out.force, [0.0, 0.0, MASS * 9.81], atol=1e-9)
     np.testing.assert_allclose(out.euler_d, 0.0, atol=1e-12)
+
+
+def test_first_order_hold_is_the_exact_response_to_a_ramp_input():
+    """Against an independent integration (scipy's RK45 at tight tolerance) of ẋ = F x + G r(s)
+    with r going linearly from r₀ to r₁ over the step."""
+    from scipy.integrate import solve_ivp
+
+    rng = np.random.default_rng(4)
+    F = rng.normal(size=(4, 4)) - 3.0 * np.eye(4)
+    G = rng.normal(size=(4, 2))
+    x0, r0, r1, dt = rng.normal(size=4), rng.normal(size=2), rng.normal(size=2), 0.05
+    A_d, B_d, B_d1 = first_order_hold(F, G, dt)
+    sol = solve_ivp(lambda s, x: F @ x + G @ (r0 + (r1 - r0) * s / dt), (0.0, dt), x0,
+                    rtol=1e-12, atol=1e-13)  # fmt: skip
+    np.testing.assert_allclose(A_d @ x0 + B_d @ r0 + B_d1 @ (r1 - r0), sol.y[:, -1], atol=1e-10)
+
+
+def test_the_reference_model_follows_a_moving_reference_without_lag():
+    """r = [p, ṗ, p̈] of a 0.3 m/s ramp is an exact solution of the reference model (K_r's
+    columns); propagated toward r one step ahead, X_m stays on it, while a reference held
+    over each 10 ms step leaves X_m behind by half a step (the 1.5 mm it cost scenario I)."""
+    v, dt = np.array([0.3, 0.0, -0.3]), 0.01
+
+    def ramp(k: int) -> np.ndarray:
+        return np.concatenate([v * k * dt, v, np.zeros(3)])
+
+    lags = {}
+    for hold in ("first_order", "zero_order"):
+        mrac = MracController(MASS, 9.81, dt)
+        for k in range(300):
+            r_next = ramp(k + 1) if hold == "first_order" else None
+            mrac.update(ramp(k)[0:6], ramp(k), 0.0, adapt=False, r_next=r_next)
+        lags[hold] = np.abs(mrac.X_m[0:3] - ramp(300)[0:3]).max()
+    assert lags["first_order"] < 1e-6
+    assert lags["zero_order"] == pytest.approx(0.3 * dt / 2, rel=0.1)
 
 
 # -- desired attitude (eq. (33), errata 7) -----------------------------------------------
