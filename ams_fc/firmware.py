@@ -43,6 +43,7 @@ from ams_fc.control.baseline import (
     BaselinePositionController,
 )
 from ams_fc.control.command_filter import CommandFilterConfig
+from ams_fc.control.contracts import AttitudeController, PositionController
 from ams_fc.control.descend import descent_setpoint
 from ams_fc.control.inner_adaptive import InnerLoopConfig
 from ams_fc.control.mixer import Mixer, MixerConfig
@@ -185,6 +186,8 @@ class Firmware:
         self.mixer = Mixer(v, c.mixer)
         self.motor_lag = MotorLagCompensator(v.rotors, c.motor_lag, 1.0 / rates.inner_hz)
         self.shaper = SetpointShaper(c.shaping)
+        self.position_controller: PositionController
+        self.attitude_controller: AttitudeController
         if c.system.controller == "adaptive":
             self.position_controller = AdaptivePositionController(
                 v, 1.0 / rates.outer_hz, c.mrac, c.cmd_filter

@@ -37,9 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import math
-import os
 import select
 import signal
 import sys
@@ -56,6 +54,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common import geodesy
+from ams_common.cli import CliParser, write_json_atomic
 from ams_common.realtime import freeze_heap, request_fifo_priority
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
@@ -138,13 +137,6 @@ class Options:
     task_faults: tuple[tuple[str, int], ...] = ()  # test hook: (task, start µs) that raise
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (the project's rule for bad input), exit status 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def _home(text: str) -> Home | None:
     if text == "first":
         return None
@@ -184,7 +176,7 @@ def _task_fault(text: str) -> tuple[str, int]:
 
 
 def parse_args(argv: list[str] | None = None) -> Options:
-    p = _Parser(
+    p = CliParser(
         prog="ams-fc",
         description="The flight firmware as a process, speaking "
         "MAVLink like PX4 SITL (lockstep with the plant).",
@@ -991,9 +983,7 @@ class FcProcess:
         path = self.options.stats
         if path is None:
             return
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.stats(), indent=1), encoding="utf-8")
-        os.replace(tmp, path)
+        write_json_atomic(path, self.stats())
 
 
 def main(argv: list[str] | None = None, beacon: BootBeacon | None = None) -> int:

@@ -17,6 +17,7 @@ import sys
 
 import numpy as np
 
+from ams_common.cli import CliParser
 from ams_common.typed_config import with_overrides
 from sim_plant import dynamics
 from sim_plant.commands import RotorCommand
@@ -25,7 +26,7 @@ from sim_plant.plant import Plant, PlantState
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="ams-plant-demo", description=__doc__.splitlines()[0])
+    p = CliParser(prog="ams-plant-demo", description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default 5)")
     p.add_argument("--every", type=float, default=0.5, help="print interval, s (default 0.5)")
     p.add_argument("--zeta1", type=float, default=40.0, help="initial ζ₁, deg (default 40)")

@@ -39,9 +39,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import math
-import os
 import signal
 import socket
 import sys
@@ -53,11 +51,12 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from types import FrameType
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common.cli import CliParser, write_json_atomic
 from ams_common.geodesy import local_to_geodetic
 from ams_common.npy_log import NpyLog
 from ams_common.realtime import freeze_heap, request_fifo_priority
@@ -667,13 +666,6 @@ def summary_line(result: RunResult, stats: ProcessStats, link: LinkStats) -> str
 # ---------------------------------------------------------------------------------------------
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with the project's rule: bad input is one line on stderr and exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: {message} (see --help)\n")
-
-
 def _number(low: float, high: float, *, integer: bool = False, open_low: bool = True):
     """An argparse ``type``: a finite number in (low, high] (or [low, high])."""
 
@@ -716,8 +708,8 @@ def _fc_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _parser() -> _Parser:
-    p = _Parser(
+def _parser() -> CliParser:
+    p = CliParser(
         prog="ams-plant",
         description="The plant as a process: lockstep SITL over MAVLink/UDP, like PX4's "
         "simulators (docs/plant_process.md).",
@@ -976,10 +968,8 @@ def write_stats(path: Path, result: RunResult, stats: ProcessStats, link: LinkSt
         "process": stats.as_dict(),
         "link": link.as_dict(),
     }
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(json.dumps(content, indent=1), encoding="utf-8")
-        os.replace(tmp, path)
+        write_json_atomic(path, content)
     except OSError as err:
         print(f"ams-plant: --stats {path}: {err.strerror or err}", file=sys.stderr)
 

@@ -12,6 +12,7 @@ from hypothesis.extra.numpy import arrays
 from ams_common import rigid_body as rb
 from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
+from ams_fc.control.adaptive_laws import e_modification_step
 from ams_fc.control.command_filter import CommandFilter, CommandFilterConfig
 from ams_fc.control.inner_adaptive import InnerLoopConfig, NonlinearAdaptiveController
 from ams_fc.control.input_transform import body_moments, collective_thrust, limit_force
@@ -20,7 +21,6 @@ from ams_fc.control.mrac import (
     MracController,
     MracDesign,
     desired_attitude,
-    e_modification_step,
     first_order_hold,
 )
 from ams_fc.control.regressor import regressor, theta_of
@@ -306,3 +306,25 @@ def test_command_filter_derivatives_are_consistent_and_its_lag_is_2_zeta_over_wn
     # adds half a step of lag: behind command k by 2ζ/ω_n − dt + dt/2.
     lag = (slope * 399 * dt - values[-1]) / slope
     assert lag == pytest.approx(cfg.lag_s - dt / 2, rel=0.02)
+
+
+# -- the controller contracts (ams_fc/control/contracts.py) -----------------------------------
+@pytest.mark.parametrize("controller", ["adaptive", "baseline"])
+def test_both_stacks_satisfy_the_controller_contracts_with_the_same_signatures(controller):
+    """The firmware flies either stack through the two protocols: the methods exist (the
+    runtime check) and take the protocol's parameters, in its order (inspect)."""
+    import inspect
+
+    from ams_common.typed_config import with_overrides
+    from ams_fc.control.contracts import AttitudeController, PositionController
+    from ams_fc.firmware import Firmware, FirmwareConfig
+
+    fw = Firmware(
+        VehicleParams(), with_overrides(FirmwareConfig(), {"system.controller": controller})
+    )
+    for obj, proto in ((fw.position_controller, PositionController),
+                       (fw.attitude_controller, AttitudeController)):  # fmt: skip
+        assert isinstance(obj, proto), (type(obj), proto)
+        for name in ("reset", "update"):
+            want = list(inspect.signature(getattr(proto, name)).parameters)[1:]
+            assert list(inspect.signature(getattr(obj, name)).parameters) == want, (obj, name)

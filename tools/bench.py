@@ -28,7 +28,6 @@ prints a table with each target and whether it is met. Exit status 1 if a sectio
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -41,6 +40,7 @@ from dataclasses import asdict, dataclass
 from importlib import import_module
 from pathlib import Path
 
+from ams_common.cli import CliParser
 from tools import bench_dynamics
 from tools.bench_rotorpy import fly_rotorpy
 from tools.interrupts import sigterm_as_interrupt
@@ -299,7 +299,7 @@ def _names(text: str, known: tuple[str, ...], flag: str) -> tuple[str, ...]:
 
 
 def _parse(argv: list[str] | None) -> tuple[BenchConfig, Path]:
-    p = argparse.ArgumentParser(prog="ams-bench", description=__doc__.splitlines()[0])
+    p = CliParser(prog="ams-bench", description=__doc__.splitlines()[0])
     p.add_argument("--only", help=f"comma-separated sections ({', '.join(SECTIONS)})")
     p.add_argument("--skip", help="comma-separated sections to leave out")
     p.add_argument("--duration", type=float, help="simulated seconds of every run")

@@ -9,7 +9,6 @@ rest of the machine); compilation happens before timing.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from collections.abc import Callable
@@ -17,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ams_common import generated_dynamics, rigid_body
+from ams_common.cli import CliParser
 from sim_plant import dynamics
 from sim_plant.commands import RotorCommand
 from sim_plant.config import PlantConfig
@@ -77,7 +77,7 @@ def run(number: int) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = CliParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=4000, help="calls per timed round")
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args(argv)

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ams_common.cli import CliParser
 from ams_common.vehicle import VehicleParams
 from ams_fc.firmware import Firmware, FirmwareConfig
 from tools.campaign_engines import ENGINES, RunTask, run_dask, run_local
@@ -196,7 +197,7 @@ def _param_range(text: str, firmware: Firmware) -> ParamRange:
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="ams-campaign", description=__doc__.splitlines()[0])
+    p = CliParser(prog="ams-campaign", description=__doc__.splitlines()[0])
     p.add_argument("scenario", help=f"scenario name ({', '.join(scenario_names())}) or a TOML")
     p.add_argument("--runs", type=int, required=True, help="runs in the campaign")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs")

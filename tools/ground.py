@@ -37,6 +37,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common.cli import CliParser
 from ams_common.vehicle import VehicleParams
 from mavlink_bridge import frames
 from mavlink_bridge.arm import encode_arm_setpoint
@@ -363,7 +364,7 @@ def _land_and_disarm(c: OffboardClient, land_timeout: float) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = CliParser(
         prog="ams-ground", description="Fly a scenario offboard over MAVLink (pymavlink)."
     )
     p.add_argument("--connect", default="udpin:0.0.0.0:14540", help="pymavlink connection")

@@ -48,8 +48,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import NoReturn
 
+from ams_common.cli import CliParser
 from ams_common.realtime import DEFAULT_PRIORITY, request_fifo_priority
 
 __all__ = [
@@ -383,13 +383,6 @@ def fault_args(fault: LinkFault) -> list[str]:
     return args + (["--reorder"] if fault.reorder else [])
 
 
-class _Parser(argparse.ArgumentParser):
-    """The project's rule for bad input: one line on stderr, exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: {message} (see --help)\n")
-
-
 def _address(text: str) -> Address:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
@@ -397,8 +390,8 @@ def _address(text: str) -> Address:
     return host, int(port)
 
 
-def _parser() -> _Parser:
-    p = _Parser(prog="ams-netem", description=__doc__.splitlines()[0].split(": ", 1)[1])
+def _parser() -> CliParser:
+    p = CliParser(prog="ams-netem", description=__doc__.splitlines()[0].split(": ", 1)[1])
     p.add_argument(
         "--listen",
         type=_address,

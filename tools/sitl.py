@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ams_common.cli import CliParser
 from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
@@ -222,7 +223,7 @@ def _estimates(firmware: Firmware) -> dict:
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="ams-sitl", description=__doc__.splitlines()[0])
+    p = CliParser(prog="ams-sitl", description=__doc__.splitlines()[0])
     p.add_argument(
         "scenario", help=f"scenario name ({', '.join(scenario_names())}), a TOML path, or 'all'"
     )

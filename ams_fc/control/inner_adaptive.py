@@ -50,7 +50,7 @@ from numba import njit
 from ams_common import rigid_body as rb
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
-from ams_fc.control.mrac import e_modification_step
+from ams_fc.control.adaptive_laws import e_modification_step
 from ams_fc.control.regressor import N_THETA, THETA_NAMES, regressor, theta_of
 from ams_fc.params import param
 

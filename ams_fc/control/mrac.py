@@ -52,6 +52,7 @@ from numba import njit
 from scipy.linalg import expm, solve_continuous_are, solve_continuous_lyapunov
 
 from ams_common.typed_config import require, require_positive
+from ams_fc.control.adaptive_laws import e_modification_step
 from ams_fc.control.input_transform import limit_force
 from ams_fc.params import param
 
@@ -61,7 +62,6 @@ __all__ = [
     "MracDesign",
     "MracOutput",
     "desired_attitude",
-    "e_modification_step",
     "first_order_hold",
 ]
 
@@ -193,17 +193,6 @@ def desired_attitude(
 def _clip(x: float, limit: float) -> float:
     """np.clip(x, −limit, limit) for a scalar (NaN stays NaN), without its ~5 µs of overhead."""
     return min(max(x, -limit), limit)
-
-
-@njit(cache=True)  # also a step of the inner loop's compiled law
-def e_modification_step(estimate, gradient, e_norm, gamma, sigma, anchor, dt):
-    """One Euler step of θ̂̇ = −Γ (gradient + σ ‖e‖ (θ̂ − anchor)) (eqs. (29)–(31)).
-
-    ``gradient`` is the law's regressor term (X eᵀ P G_n, r eᵀ P G_n or eᵀ P G_n); the
-    second term is the e-modification, pulling toward ``anchor`` at a rate proportional to
-    the tracking error, so it vanishes as the error does (unlike plain σ-modification).
-    """
-    return estimate - dt * gamma * (gradient + sigma * e_norm * (estimate - anchor))
 
 
 class MracController:
