@@ -54,7 +54,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common import geodesy
-from ams_common.cli import CliParser, write_json_atomic
+from ams_common.cli import CliParser, write_json_atomic, write_ready_file
 from ams_common.realtime import freeze_heap, request_fifo_priority
 from ams_common.typed_config import from_mapping
 from ams_common.vehicle import VehicleParams
@@ -128,6 +128,7 @@ class Options:
     tlog_plant: bool = False
     ulog: Path | None = None  # the ULog flight log (docs/ulog.md)
     stats: Path | None = None
+    ready_file: Path | None = None  # written once serving (ams_common.cli.READY_KEYS)
     in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
     setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
     realtime: bool = False  # the plant runs on the wall clock: measure the tasks' lateness
@@ -235,6 +236,13 @@ def parse_args(argv: list[str] | None = None) -> Options:
         help="JSON counters (rejections, commands, links), rewritten every second and at exit",
     )
     p.add_argument(
+        "--ready-file",
+        type=Path,
+        metavar="FILE",
+        help="written (JSON: program, pid, addresses) once the FC serves the plant and "
+        "the ground links: a launcher waits for it instead of reading the log",
+    )
+    p.add_argument(
         "--in-flight",
         action="store_true",
         help="the run starts in the air (a scenario's initial hover, plant --start hover): "
@@ -300,6 +308,7 @@ def parse_args(argv: list[str] | None = None) -> Options:
         tlog_plant=a.tlog_plant,
         ulog=a.ulog,
         stats=a.stats,
+        ready_file=a.ready_file,
         in_flight=a.in_flight,
         setpoint_log=a.setpoint_log,
         realtime=a.realtime,
@@ -621,6 +630,11 @@ class FcProcess:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._request_stop)
         print(self._banner(), file=sys.stderr, flush=True)
+        addresses = {"plant": f"{self.options.bind}:{self.plant.local_address[1]}"} | {
+            lk.name: f"{self.options.bind}:{lk.endpoint.local_address[1]}"
+            for lk in self.protocol.links
+        }
+        write_ready_file(self.options.ready_file, "ams-fc", addresses)
         next_idle = next_stats = time.monotonic()
         fds = {self.plant.fileno(): None} | {lk.endpoint.fileno(): lk for lk in self.protocol.links}
         try:

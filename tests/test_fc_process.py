@@ -179,10 +179,19 @@ class FcUnderTest:
         plant_port, api, api_local, gcs, gcs_local = free_udp_ports(5)
         self.tlog = tmp / "fc.tlog"
         self.stats = tmp / "stats.json"
+        self.ready = tmp / "ready.json"
+        self.ports = {"plant": plant_port, "api": api_local, "gcs": gcs_local}
         self.stderr_path = tmp / "stderr.txt"
         args = f"--bind {HOST} --plant-port {plant_port} --mass-error -0.2".split()
         args += ["--gcs", f"{HOST}:{api}@{api_local}", "--gcs", f"{HOST}:{gcs}@{gcs_local}"]
-        args += ["--tlog", str(self.tlog), "--stats", str(self.stats)]
+        args += [
+            "--tlog",
+            str(self.tlog),
+            "--stats",
+            str(self.stats),
+            "--ready-file",
+            str(self.ready),
+        ]
         with self.stderr_path.open("w") as err:  # a file, not a pipe: it cannot fill up
             self.proc = subprocess.Popen(fc_command() + args, stderr=err, preexec_fn=default_sigint)
         self.ground = Ground(api)
@@ -247,6 +256,18 @@ def test_cli_help_and_one_line_errors(tmp_path: Path) -> None:
         r = subprocess.run(fc_command() + args, capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, (args, r.stderr)
         assert r.stderr.count("\n") == 1 and needle in r.stderr, (args, r.stderr)
+
+
+def test_the_ready_file_names_the_process_and_its_ports(fc: FcUnderTest) -> None:
+    """A launcher waits for this file, not for a line in the log (ams_common/cli.py)."""
+    from ams_common.cli import READY_KEYS, read_ready_file
+
+    ready = read_ready_file(fc.ready)
+    assert ready is not None and set(ready) == set(READY_KEYS)
+    assert ready["program"] == "ams-fc" and ready["pid"] == fc.proc.pid
+    ports = sorted(int(a.rsplit(":", 1)[1]) for a in ready["addresses"].values())
+    assert ports == sorted(fc.ports.values()), ready
+    assert ready["addresses"]["plant"] == f"{HOST}:{fc.ports['plant']}"
 
 
 def test_heartbeat_identity_like_px4(fc: FcUnderTest) -> None:

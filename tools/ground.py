@@ -37,7 +37,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_common.cli import CliParser
+from ams_common.cli import CliParser, write_ready_file
 from ams_common.vehicle import VehicleParams
 from mavlink_bridge import frames
 from mavlink_bridge.arm import encode_arm_setpoint
@@ -386,6 +386,12 @@ def build_parser() -> argparse.ArgumentParser:
         "armed in OFFBOARD, fly from vehicle time 0 (no arming, no switch)",
     )
     p.add_argument(
+        "--ready-file",
+        type=Path,
+        metavar="FILE",
+        help="written (JSON: program, pid, addresses) once the connection is open",
+    )
+    p.add_argument(
         "--signing-key",
         type=Path,
         metavar="FILE",
@@ -423,6 +429,7 @@ def main(argv: list[str] | None = None) -> int:
             client = OffboardClient(
                 args.connect, scenario, VehicleParams(), args.rate_hz, args.timeout, log, key
             )
+            write_ready_file(args.ready_file, "ams-ground", {"connect": args.connect})
             s = fly(client, duration, not args.no_land, args.land_timeout, args.in_flight)
     except VehicleFailsafeError as exc:
         print(f"ams-ground: failsafe: {exc}", file=sys.stderr, flush=True)

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
-from ams_common.cli import CliParser
+from ams_common.cli import CliParser, write_ready_file
 from ams_common.realtime import DEFAULT_PRIORITY, request_fifo_priority
 
 __all__ = [
@@ -423,6 +423,10 @@ def _parser() -> CliParser:
     )
     p.add_argument("--stats", type=Path, metavar="FILE", help="counters as JSON at exit")
     p.add_argument(
+        "--ready-file", type=Path, metavar="FILE",
+        help="written (JSON: program, pid, addresses) once relaying",
+    )  # fmt: skip
+    p.add_argument(
         "--realtime",
         action="store_true",
         help="SCHED_FIFO above the real-time plant and FC, so that they cannot starve the link",
@@ -459,6 +463,7 @@ def main(argv: list[str] | None = None) -> int:
         f"(forward: {forward.describe()}; back: {back.describe()}; seed {args.seed})",
         flush=True,
     )
+    write_ready_file(args.ready_file, "ams-netem", {"listen": f"{host}:{port}"})
     relay.serve(stop.is_set)
     print(relay.summary(), flush=True)
     if args.stats is not None:

@@ -122,7 +122,9 @@ def run_inproc(
     dt_us = config.sim.dt_us
     steps = round(duration * 1e6 / dt_us)
     sp_period = round(1e6 / OFFBOARD_RATE_HZ)
-    inner_period = firmware.scheduler.tasks[-1].period_us
+    # the paper fidelity's state is published once per inner-loop period, as the estimator
+    # would (the period is whole µs: the scheduler requires it)
+    inner_period = round(1e6 / firmware.params.config.system.rates.inner_hz)
     log = log if log is not None else ErrorLog(truth)
 
     failsafe: str | None = None  # the first failsafe of the flight, if any

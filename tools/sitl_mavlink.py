@@ -43,6 +43,7 @@ import numpy as np
 import tomli_w
 from tqdm import tqdm
 
+from ams_common.cli import read_ready_file
 from ams_common.vehicle import VehicleParams
 from ams_fc.firmware import FirmwareConfig
 from ams_fc.flight_log import attitude_setpoints
@@ -116,18 +117,22 @@ class _Children:
             stdin=subprocess.DEVNULL,
         )
 
-    def wait_for_line(self, name: str, text: str, timeout: float) -> None:
-        """Until the child has printed ``text`` (it is listening); RuntimeError if it
-        exits or ``timeout`` wall seconds pass."""
+    def ready_file(self, name: str) -> Path:
+        """Where the child ``name`` announces it serves (its ``--ready-file``)."""
+        return self.out / f"{name}.ready.json"
+
+    def wait_until_ready(self, name: str, timeout: float) -> dict:
+        """Until the child has written its ready file (ams_common.cli.READY_KEYS) and return
+        it; RuntimeError if the child exits or ``timeout`` wall seconds pass."""
         deadline = time.monotonic() + timeout
-        path = self.out / f"{name}.log"
-        while text not in path.read_text(encoding="utf-8", errors="replace"):
+        while (ready := read_ready_file(self.ready_file(name))) is None:
             why = self.failed()
             if why is not None:
                 raise RuntimeError(why)
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{name} not ready after {timeout:g} s: {self.last_line(name)}")
             time.sleep(0.05)
+        return ready
 
     def failed(self) -> str | None:
         """The first child that exited with an error, named with its last output line.
@@ -235,8 +240,9 @@ def run_mavlink(
                 "--listen", f"{_HOST}:{port}", "--to", f"{_HOST}:{send_to[name]}",
                 *fault_args(fault), "--seed", str(netem.seed),
                 "--stats", str(out / f"netem_{name}.json"), *(["--realtime"] if realtime else []),
+                "--ready-file", str(children.ready_file(f"netem_{name}")),
             ])  # fmt: skip
-            children.wait_for_line(f"netem_{name}", "ams-netem: relaying", _START_TIMEOUT_S)
+            children.wait_until_ready(f"netem_{name}", _START_TIMEOUT_S)
             send_to[name] = port
         children.start("fc", "ams_fc.mavlink_fc", [
             "--bind", "127.0.0.1", "--plant-port", str(plant_port),
@@ -246,14 +252,14 @@ def run_mavlink(
             "--param-file", str(out / "params.toml"),
             "--in-flight", "--setpoint-log", str(setpoint_path),
             "--tlog", str(out / "ams_fc.tlog"), "--ulog", str(out / "ams_fc.ulg"),
-            "--stats", str(out / "fc_stats.json"),
+            "--stats", str(out / "fc_stats.json"), "--ready-file", str(children.ready_file("fc")),
             *(["--realtime"] if realtime else []),
         ])  # fmt: skip
-        children.wait_for_line("fc", "ams-fc: plant on udp", _START_TIMEOUT_S)
+        children.wait_until_ready("fc", _START_TIMEOUT_S)
         children.start("ground", "tools.ground", [
             "--connect", f"udpin:127.0.0.1:{ground_port}", "--scenario", spec.scenario,
             "--in-flight", "--no-land", "--duration", repr(duration),
-            "--timeout", repr(_START_TIMEOUT_S),
+            "--timeout", repr(_START_TIMEOUT_S), "--ready-file", str(children.ready_file("ground")),
         ])  # fmt: skip
         plant_args = [
             "--fc", f"127.0.0.1:{send_to['plant']}", "--config", str(out / "plant.toml"),
@@ -269,7 +275,7 @@ def run_mavlink(
         if scenario.payload_mass:
             plant_args += ["--payload-mass", repr(scenario.payload_mass),
                            "--payload-time", repr(scenario.payload_time)]  # fmt: skip
-        children.wait_for_line("ground", "waiting for the vehicle", _START_TIMEOUT_S)
+        children.wait_until_ready("ground", _START_TIMEOUT_S)
         wall = time.perf_counter()  # the FC is up (warm), the ground waits: the flight starts
         children.start("plant", "sim_plant.process", plant_args)
         _wait_for_plant(children, truth_path, end_us // dt_us + 1, spec.label, progress)
