@@ -85,3 +85,68 @@ def test_a_rate_without_a_whole_microsecond_period_is_refused() -> None:
         fw.params.set("SYS_ADP_EST", 3.0)
     with pytest.raises(ValueError, match="above the maximum"):
         fw.params.set("SYS_ADP_EST", 100.0)
+
+
+# -- the pick-up as the mass estimate shows it (tools/mass_estimate.py) -----------------------
+def test_the_payload_response_reads_the_estimate_before_and_5_s_after_the_pick_up() -> None:
+    """A synthetic estimate: 2.95 kg, then a first-order rise toward 3.15 kg (τ = 1 s) from
+    the pick-up at 10 s — 5 s later it is 3.15 − 0.2 e⁻⁵; the true mass is 3.0 + 0.2 kg, and
+    a mean vertical force of +0.49 N stands for −0.05 kg of it."""
+    from tools.mass_estimate import MassTrace, payload_response
+
+    t = np.arange(0.0, 20.0, 0.01)
+    m = np.where(t < 10.0, 2.95, 3.15 - 0.2 * np.exp(-(t - 10.0)))
+    r = payload_response(MassTrace(t, m), 3.0, 0.2, 10.0, 0.4905, g=9.81)
+    assert r["estimate_before_kg"] == pytest.approx(2.95)
+    assert r["estimate_5s_after_kg"] == pytest.approx(3.15 - 0.2 * np.exp(-5.0), abs=1e-3)
+    assert r["error_5s_after_kg"] == pytest.approx(r["estimate_5s_after_kg"] - 3.2)
+    assert r["error_5s_after_of_payload"] == pytest.approx(r["error_5s_after_kg"] / 0.2)
+    assert r["disturbance_share_kg"] == pytest.approx(-0.05)
+    short = payload_response(MassTrace(t[t < 12.0], m[t < 12.0]), 3.0, 0.2, 10.0, 0.0)
+    assert short["error_5s_after_kg"] is None and short["estimate_5s_after_kg"] is None
+
+
+def test_a_pickup_run_reports_and_plots_the_mass_estimate(tmp_path) -> None:
+    """`ams-sitl pickup` (in process, 16 s: the pick-up at 10 s and the 5 s after it) puts
+    the response in metrics.json and writes mass_estimate.png; the estimate moved toward
+    the new mass (it is D̂_z/g, module doc of ams_fc/gcs/adaptation.py)."""
+    import json
+
+    from tools.sitl import main
+
+    args = [
+        "pickup",
+        "--mode",
+        "inproc",
+        "--duration",
+        "16",
+        "--no-baseline",
+        "--out",
+        str(tmp_path),
+    ]
+    assert main(args) == 0
+    (run,) = tmp_path.glob("pickup_*")
+    a = json.loads((run / "metrics.json").read_text())["adaptation"]
+    assert (a["true_before_kg"], a["true_after_kg"]) == pytest.approx((3.0, 3.2))
+    assert a["estimate_5s_after_kg"] - a["estimate_before_kg"] > 0.1  # of the 0.2 kg step
+    assert abs(a["error_5s_after_kg"]) < 0.1
+    assert (run / "mass_estimate.png").stat().st_size > 10_000
+
+
+def test_the_mass_trace_is_read_back_from_a_telemetry_log(tmp_path) -> None:
+    """Over MAVLink the runner has only the FC's .tlog: M_EST samples on the vehicle clock
+    (time_boot_ms), other names and messages skipped."""
+    from mavlink_bridge.tlog import TlogWriter
+    from tools.mass_estimate import trace_from_tlog
+
+    path = tmp_path / "fc.tlog"
+    writer = TlogWriter(path)
+    for k in range(5):
+        writer.write(mavlink.MAVLink_named_value_float_message(200 * k, b"M_EST", 2.4 + 0.1 * k))
+        writer.write(mavlink.MAVLink_named_value_float_message(200 * k, b"DH_Z", 23.0))
+        writer.write(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+    writer.close()
+    trace = trace_from_tlog(path)
+    np.testing.assert_allclose(trace.t, [0.0, 0.2, 0.4, 0.6, 0.8])
+    np.testing.assert_allclose(trace.mass, [2.4, 2.5, 2.6, 2.7, 2.8], rtol=1e-6)
+    assert trace.at(0.5) == pytest.approx(2.6) and np.isnan(trace.at(-1.0))

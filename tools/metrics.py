@@ -14,6 +14,7 @@ from ams_common import rigid_body as rb
 from ams_common.rotations import rotation
 from ams_common.vehicle import VehicleParams
 from tools.goals import Outcome
+from tools.mass_estimate import MassTrace
 from tools.scenario import CELLS
 from tools.trajectory import Reference
 
@@ -55,6 +56,9 @@ class ErrorLog:
     """
 
     vehicle: VehicleParams
+    # the outer loop's mass estimate over the run (tools/mass_estimate.py; empty when the
+    # controller holds none or the runner did not record it)
+    mass_trace: MassTrace = field(default_factory=MassTrace.empty)
     _chunks: list[np.ndarray] = field(default_factory=list)
     _rows: int = 0  # rows filled, over all chunks
     _series: np.ndarray | None = None  # the packed samples, until the next add

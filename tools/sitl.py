@@ -40,6 +40,7 @@ from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.firmware import Firmware, FirmwareConfig
+from ams_fc.gcs.adaptation import adaptive_estimates
 from ams_fc.topics import EncoderMeasurement, PoseMeasurement, TrajectorySetpoint
 from sim_plant.commands import RotorCommand, WrenchCommand
 from sim_plant.plant import Plant, PlantState
@@ -48,6 +49,7 @@ from tools.drivers import PaperStateSource, measurement
 from tools.goals import Outcome
 from tools.interrupts import ctrl_c_interrupts
 from tools.kernels import warm_kernels
+from tools.mass_estimate import MassTrace, pickup_adaptation, write_mass_figure
 from tools.metrics import ErrorLog, cell_text, format_table
 from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
@@ -125,6 +127,10 @@ def run_inproc(
     # the paper fidelity's state is published once per inner-loop period, as the estimator
     # would (the period is whole µs: the scheduler requires it)
     inner_period = round(1e6 / firmware.params.config.system.rates.inner_hz)
+    outer_period = round(1e6 / firmware.params.config.system.rates.outer_hz)
+    mass_t: list[float] = []  # the outer loop's mass estimate, for a payload scenario
+    mass_kg: list[float] = []
+    record_mass = bool(scenario.payload_mass)
     log = log if log is not None else ErrorLog(truth)
 
     failsafe: str | None = None  # the first failsafe of the flight, if any
@@ -147,6 +153,13 @@ def run_inproc(
             firmware.advance_to(0)  # the estimator publishes its first state
             firmware.start_in_flight(0)
         firmware.advance_to(t_us)
+        if record_mass and t_us % outer_period == 0:
+            estimates = adaptive_estimates(
+                firmware.position_controller, firmware.attitude_controller, truth.g
+            )
+            if estimates:  # M_EST comes first; the baseline holds none
+                mass_t.append(t_us * 1e-6)
+                mass_kg.append(estimates[0][1])
         if failsafe is None and firmware.commander.failsafe is not None:
             failsafe, failsafe_at = firmware.commander.failsafe, t_us * 1e-6
         if scenario.payload_mass and t_us == round(scenario.payload_time * 1e6):
@@ -173,6 +186,7 @@ def run_inproc(
         score_start = 0.0
 
     outcome = Outcome(failsafe, lost, failsafe_at_s=failsafe_at)
+    log.mass_trace = MassTrace(np.array(mass_t), np.array(mass_kg))
     metrics = run_metrics(spec, scenario, config, log, outcome, (duration, wall), {
         "mode": "inproc",
         "compile_s": compile_s,
@@ -186,6 +200,7 @@ def run_inproc(
             for t in firmware.scheduler.tasks
         },
         "estimates": _estimates(firmware),
+        "adaptation": pickup_adaptation(log.mass_trace, scenario, config),
     })  # fmt: skip
     return metrics, log
 
@@ -429,6 +444,9 @@ def _fly(spec: RunSpec, args: argparse.Namespace, out_root: Path) -> dict | None
     np.savez_compressed(out / "series.npz", series=log.time_series())
     if not args.no_figures:
         write_figures(log.time_series(), log.vehicle, out, spec.label)
+        if metrics.get("adaptation") is not None:
+            write_mass_figure(log.mass_trace, metrics["adaptation"], out / "mass_estimate.png",
+                              spec.label)  # fmt: skip
     title = (
         f"scenario {spec.scenario}, {spec.fidelity} fidelity, {metrics['mode']}, "
         f"{spec.controller}, δ = {spec.mass_error:+.1f}, seed {spec.seed} — "

@@ -53,6 +53,7 @@ from sim_plant.process import LOST_EXIT
 from tools.goals import Outcome
 from tools.ground import FAILSAFE_EXIT
 from tools.kernels import warm_kernels
+from tools.mass_estimate import pickup_adaptation, trace_from_tlog
 from tools.metrics import ErrorLog
 from tools.netem import LinkFault, fault_args
 from tools.run_spec import RunSpec, plant_config, run_metrics
@@ -334,6 +335,9 @@ def run_mavlink(
             "plant_answers": plant_stats["process"]["answers"],
             "plant_steps": plant_stats["process"]["steps"],
         }
+    if scenario.payload_mass:  # the FC's telemetry log holds its M_EST stream
+        log.mass_trace = trace_from_tlog(out / "ams_fc.tlog")
+        extra["adaptation"] = pickup_adaptation(log.mass_trace, scenario, config)
     return run_metrics(spec, scenario, config, log, outcome, (duration, wall), extra), log
 
 
