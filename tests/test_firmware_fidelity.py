@@ -16,12 +16,12 @@ from ams_common.vehicle import RotorParams, VehicleParams, moment_authority
 from ams_fc.estimation.config import ArmConfig
 from sim_plant.config import PlantConfig
 from tests.flight_harness import hover_flight
-from tools.cell_limits import tilt_floor
 from tools.goals import FIRMWARE_FLOORS, Outcome, goals
 from tools.metrics import ErrorLog, format_table
 from tools.run_spec import AUTHORITY_FRACTION, RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, load_scenario
 from tools.sitl import run_inproc, summary_table
+from tools.tilt_floor import tilt_floor
 from tools.trajectory import Reference
 
 
@@ -203,6 +203,20 @@ def test_goals_are_the_paper_cells_or_the_floors_at_firmware_fidelity():
     # a scenario the paper did not fly is held to the floors
     assert goals(load_scenario("pickup").paper, "firmware")["rms"] == FIRMWARE_FLOORS
     assert PlantConfig().vehicle == VehicleParams()  # the ranges come from the default vehicle
+
+
+@pytest.mark.unit
+def test_a_missed_end_effector_cell_is_printed_with_its_tilt_floor():
+    """`ams-sitl` adds the run's tilt floor (tools/tilt_floor.py) to an end-effector cell that
+    misses: the cell stays ✗, and the reader sees what physics leaves of it."""
+    scenario = load_scenario("II")
+    config = plant_config(scenario, RunSpec("II", "firmware"))
+    m = run_metrics(RunSpec("II"), scenario, config, _short_log(), Outcome(), (4.2, 1.0), {})
+    m["rms"]["Ye"], m["meets_goal"]["rms"]["Ye"] = 0.0091, False
+    m["tilt_floor"] = {"Xe": 0.0063, "Ye": 0.0086, "Ze": 0.0035}
+    rows = {line.split()[0]: line for line in format_table("II", m).splitlines()[2:]}
+    assert "✗" in rows["Ye"] and "tilt floor 0.0086" in rows["Ye"]
+    assert "tilt floor" not in rows["Xe"]  # met: nothing to explain
 
 
 # --- 5. the flights -----------------------------------------------------------------------------

@@ -148,6 +148,9 @@ def format_table(title: str, metrics: dict) -> str:
             ours, ref, target = metrics[kind][c], paper[kind].get(c), goal[kind].get(c)
             mark = " " if target is None else ("✓" if metrics["meets_goal"][kind][c] else "✗")
             row += f" {cell_text(ours)} {cell_text(target, 8)} {mark} {cell_text(ref, 8)}   "
+        floor = metrics.get("tilt_floor", {}).get(c)
+        if floor is not None and not metrics["meets_goal"]["rms"][c]:
+            row += f"(tilt floor {floor:.4f}: the disturbance's share, tools/tilt_floor.py)"
         lines.append(row.rstrip())
     if metrics.get("outcome", "flown") != "flown":
         outcome = Outcome.from_record(metrics).describe()

@@ -56,6 +56,7 @@ from tools.plots import write_figures
 from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, Scenario, load_scenario, scenario_names
 from tools.sitl_mavlink import NetemSpec, run_mavlink
+from tools.tilt_floor import tilt_floor
 
 __all__ = ["RunSpec", "comparison_table", "main", "run_inproc", "setpoint", "summary_table"]
 
@@ -440,6 +441,11 @@ def _fly(spec: RunSpec, args: argparse.Namespace, out_root: Path) -> dict | None
     except (RuntimeError, ValueError, FloatingPointError) as err:
         print(f"ams-sitl: {spec.label}: {err}", file=sys.stderr)
         return None
+    ee_missed = [c for c in ("Xe", "Ye", "Ze") if metrics["meets_goal"]["rms"].get(c) is False]
+    if spec.fidelity == "firmware" and metrics["outcome"] == "flown" and ee_missed:
+        # what physics leaves of those cells (tools/tilt_floor.py): the reader sees at once
+        # whether the controller or the disturbance's realisation sets them
+        metrics["tilt_floor"] = tilt_floor(spec)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     np.savez_compressed(out / "series.npz", series=log.time_series())
     if not args.no_figures:
