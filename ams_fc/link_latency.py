@@ -10,7 +10,7 @@ The origin maps the plant's time axis to the FC's wall clock:
 * **synchronised** (:meth:`LatencyMonitor.sync`, on the FC's first answer after a
   (re)start, or the answer that ends an in-flight start's hold): a real-time plant that
   waits for the FC (``ams-plant --realtime --wait-for-fc``, as ``ams-sitl`` runs it) starts
-  its clock on that answer and sends its next step at once (sim_plant/process.py). The
+  its clock on that answer and sends its next step at once (sim_plant/process/runtime.py). The
   first HIL_SENSOR newer than the answered time (repeats of it were sent before the answer
   arrived: they are not counted) fixes ``origin = w_answer − t_first``, and latency is what the
   link adds to the loop: the answer's trip plus the sensor's trip plus any lateness of the
