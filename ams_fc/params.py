@@ -22,14 +22,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import typing
 from collections.abc import Iterator
 from dataclasses import MISSING, dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 from ams_common.typed_config import from_mapping, to_mapping
 
-__all__ = ["MAX_NAME_LENGTH", "ParamMeta", "ParamSpec", "ParameterStore", "param"]
+__all__ = [
+    "MAX_NAME_LENGTH",
+    "ParamMeta",
+    "ParamSpec",
+    "ParameterStore",
+    "load_param_file",
+    "param",
+]
 
 MAX_NAME_LENGTH = 16
 
@@ -256,3 +265,22 @@ class ParameterStore:
             return self.specs[name]
         except KeyError:
             raise ValueError(f"{name}: unknown parameter") from None
+
+
+def load_param_file(store: ParameterStore, path: Path) -> None:
+    """Set every ``NAME = value`` of a TOML parameter file (a PX4 airframe file's role),
+    each checked as a PARAM_SET is: ``ValueError`` naming the file and the first bad entry
+    (unreadable or not TOML, an unknown name, a value that is not a number — TOML's
+    booleans count as 0/1 — or one outside the parameter's range). Entries before the bad
+    one stay set; a caller that must not fly a half-loaded file stops on the error."""
+    try:
+        entries = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{path}: {err}") from None
+    for name, value in entries.items():
+        if not isinstance(value, int | float):
+            raise ValueError(f"{path}: {name}: must be a number, got {value!r}")
+        try:
+            store.set(name, value)
+        except (ValueError, OverflowError) as err:
+            raise ValueError(f"{path}: {err}") from None

@@ -28,7 +28,6 @@ import dataclasses
 import json
 import sys
 import time
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.firmware import Firmware, FirmwareConfig
 from ams_fc.gcs.adaptation import adaptive_estimates
+from ams_fc.params import load_param_file
 from ams_fc.topics import EncoderMeasurement, PoseMeasurement, TrajectorySetpoint
 from sim_plant.commands import RotorCommand, WrenchCommand
 from sim_plant.plant import Plant, PlantState
@@ -63,12 +63,6 @@ __all__ = ["RunSpec", "comparison_table", "main", "run_inproc", "setpoint", "sum
 OFFBOARD_RATE_HZ = 50.0
 PARAM_DIR = Path(__file__).resolve().parent / "params"
 _COMPILE_NOTE_S = 0.5  # compiling longer than this before a run is said beside its RTF
-
-
-def load_param_file(firmware: Firmware, path: Path) -> None:
-    """Set every ``NAME = value`` of a TOML parameter file (ValueError names the bad one)."""
-    for name, value in tomllib.loads(path.read_text(encoding="utf-8")).items():
-        firmware.params.set(name, value)
 
 
 def setpoint(scenario: Scenario, t: float, vehicle: VehicleParams, t_us: int) -> TrajectorySetpoint:
@@ -107,7 +101,7 @@ def run_inproc(
     external = paper or spec.state == "truth"  # the controller fed truth plus noise
     firmware = Firmware(nominal, fw_config, external_state=external)
     if paper:
-        load_param_file(firmware, PARAM_DIR / "paper.toml")
+        load_param_file(firmware.params, PARAM_DIR / "paper.toml")
     for name, value in spec.params:
         firmware.params.set(name, value)
     plant = Plant(config)

@@ -1,97 +1,49 @@
-"""`ams-fc`: the flight firmware as a process, speaking MAVLink like PX4 SITL.
-
-    ams-fc [--plant-port 14560] [--gcs HOST:PORT[@LOCAL] ...] [--bind ADDR]
-           [--mass-error D] [--vehicle-config FILE] [--param-file FILE]
-           [--controller adaptive|baseline] [--home LAT,LON,ALT|first]
-           [--tlog FILE] [--tlog-plant] [--ulog FILE] [--stats FILE]
-           [--signing-key FILE [--allow-unsigned]] [--rx-rate N]
-           [--task-fault NAME@START ...]
-
-Links (docs/fc_process.md has the details):
-
-* **Plant** — binds UDP ``--plant-port`` (PX4's ``simulator_mavlink -u 14560``) and
-  answers the first sender. Lockstep: every HIL_SENSOR of IMU id 0 carries the simulated
-  time; the FC pushes its measurements and every plant message received before it,
-  advances the firmware to that time and answers with HIL_ACTUATOR_CONTROLS stamped with
-  the same time. The plant waits for that answer before its next step.
-* **Ground** — per ``--gcs HOST:PORT@LOCAL``, sends to HOST:PORT from local port LOCAL and
-  answers whoever writes to LOCAL (PX4: 14540 from 14580 for the offboard API, 14550 from
-  18570 for the GCS). The protocol lives in :mod:`ams_fc.gcs`. Each ground link parses at
-  most ``--rx-rate`` datagrams per wall second (a flood beyond it is shed and counted), and
-  with ``--signing-key`` it signs what it sends and refuses unsigned, forged and replayed
-  input (docs/security.md).
-
-There is no real-time mode: the firmware's clock is the plant's. While no plant sends
-(before the first HIL_SENSOR, or more than a second of wall time without one) the ground
-links are still served and HEARTBEAT and SYS_STATUS go out once a wall-clock second, so a
-ground station connects and sees a vehicle that cannot arm yet.
-
-SIGINT and SIGTERM end the process cleanly (exit 0): the .tlog and the stats file are
-flushed and closed. The .tlog (``--tlog``) holds both directions of every ground link,
-and with ``--tlog-plant`` the plant link too; it is flushed at least every 0.5 s. The
-ULog flight log (``--ulog``, docs/ulog.md) is flushed as often.
-"""
+"""The FC process's runtime: the plant link in lockstep (or on the wall clock), the ground
+links, the logs and the stats — what :func:`ams_fc.mavlink_fc.main` runs."""
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import dataclasses
 import math
 import select
 import signal
 import sys
 import time
-import tomllib
 import traceback
-from collections import Counter
-from dataclasses import dataclass
-from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_common import geodesy
-from ams_common.cli import CliParser, write_json_atomic, write_ready_file
-from ams_common.realtime import freeze_heap, request_fifo_priority
-from ams_common.typed_config import from_mapping
-from ams_common.vehicle import VehicleParams
-from ams_fc.boot import BootBeacon
+from ams_common.cli import write_json_atomic, write_ready_file
 from ams_fc.estimation.alignment import ground_alignment, in_flight_alignment
-from ams_fc.firmware import Firmware, FirmwareConfig
+from ams_fc.firmware import Firmware
 from ams_fc.flight_log import AttitudeSetpointLog
 from ams_fc.gcs import (
     COMPONENT_ID,
-    PX4_SITL_HOME,
     SYSTEM_ID,
     GroundLink,
     GroundProtocol,
-    Home,
-    Rejections,
 )
 from ams_fc.gcs.counters import counter_values
 from ams_fc.link_latency import LatencyLevel, LatencyMonitor
-from ams_fc.links import DEFAULT_GROUND, GroundSpec, add_link_arguments, link_options
+from ams_fc.links import GroundSpec
+from ams_fc.mavlink_fc.options import Options
+from ams_fc.mavlink_fc.plant_input import PlantInput, is_time_beacon
 from ams_fc.topics import (
-    BaroMeasurement,
-    EncoderMeasurement,
     GpsMeasurement,
-    ImuMeasurement,
-    MagMeasurement,
     Measurement,
     PoseMeasurement,
 )
 from ams_fc.ulog_writer import FirmwareUlog
-from ams_fc.warmup import warm_up
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.signing import SigningPolicy, load_key
 from mavlink_bridge.tlog import TlogWriter
 from mavlink_bridge.transport import PeerPolicy, UdpEndpoint, fast_crc_active
 
-__all__ = ["FcProcess", "GroundSpec", "Options", "PlantInput", "build_firmware", "main"]
+__all__ = ["MAX_TIME_JUMP_US", "FcProcess"]
 
 #: A HIL_SENSOR more than this ahead of the firmware clock restarts the firmware at the new
 #: time instead of running every task over the gap (a restarted or paused simulator).
@@ -102,386 +54,6 @@ _POLL_S = 0.05
 # --realtime: the plant silent for this long, the firmware runs on the wall clock instead
 # (its estimator then reports the stale sensors and the failsafes act, as on hardware).
 _REALTIME_SILENCE_US = 20_000
-_MAX_PENDING = 1000  # aiding measurements waiting for a HIL_SENSOR (≈ 1 s of a busy plant)
-#: Datagrams parsed per wall second and ground link. A setpoint costs ≈ 75 µs to parse and
-#: handle, so 2000/s bounds a flood to ≈ 15 % of a core per link, while a ground script's
-#: 100 messages per simulated second fit 20 times over.
-DEFAULT_RX_RATE = 2000.0
-
-
-# ---------------------------------------------------------------------------------------------
-# Options
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Options:
-    plant_port: int = 14560
-    bind: str = "0.0.0.0"
-    ground: tuple[GroundSpec, ...] = DEFAULT_GROUND
-    mass_error: float = 0.0
-    vehicle_config: Path | None = None
-    param_file: Path | None = None
-    controller: str | None = None  # None: as the parameters say (SYS_CTRL, default adaptive)
-    home: Home | None = PX4_SITL_HOME  # None: the first GPS fix (and the first baro reading)
-    tlog: Path = Path("ams_fc.tlog")
-    tlog_plant: bool = False
-    ulog: Path | None = None  # the ULog flight log (docs/ulog.md)
-    stats: Path | None = None
-    ready_file: Path | None = None  # written once serving (ams_common.cli.READY_KEYS)
-    in_flight: bool = False  # start armed in OFFBOARD once the offboard stream flows
-    setpoint_log: Path | None = None  # the outer loop's attitude setpoints (.npy)
-    realtime: bool = False  # the plant runs on the wall clock: measure the tasks' lateness
-    signing_key: Path | None = None  # MAVLink 2 signing on the ground links
-    allow_unsigned: bool = False  # with a key: accept unsigned input (migration), not forged
-    rx_rate: float = DEFAULT_RX_RATE  # datagrams parsed per wall second and ground link
-    task_faults: tuple[tuple[str, int], ...] = ()  # test hook: (task, start µs) that raise
-
-
-def _home(text: str) -> Home | None:
-    if text == "first":
-        return None
-    try:
-        lat, lon, alt = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT or 'first', got {text!r}") from None
-    if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
-        raise argparse.ArgumentTypeError(f"home out of range: {text!r}")
-    return Home(lat, lon, alt)
-
-
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite: {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _finite(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-    return value
-
-
-def _task_fault(text: str) -> tuple[str, int]:
-    """``NAME@START`` (seconds of simulated time): the task raises from then on."""
-    name, sep, start = text.partition("@")
-    seconds = _finite(start) if sep else -1.0
-    if not name or seconds < 0.0:
-        raise argparse.ArgumentTypeError(f"expected NAME@START (s, ≥ 0), got {text!r}")
-    return name, round(seconds * 1e6)
-
-
-def parse_args(argv: list[str] | None = None) -> Options:
-    p = CliParser(
-        prog="ams-fc",
-        description="The flight firmware as a process, speaking "
-        "MAVLink like PX4 SITL (lockstep with the plant).",
-    )
-    add_link_arguments(p)
-    p.add_argument(
-        "--mass-error",
-        type=_finite,
-        default=0.0,
-        metavar="D",
-        help="nominal model = vehicle with every mass × (1 + D) (default 0)",
-    )
-    p.add_argument(
-        "--vehicle-config",
-        type=Path,
-        metavar="FILE",
-        help="TOML with the vehicle (a [vehicle] table, e.g. config/default.toml)",
-    )
-    p.add_argument(
-        "--param-file",
-        type=Path,
-        metavar="FILE",
-        help="TOML of NAME = value parameters (e.g. tools/params/paper.toml)",
-    )
-    p.add_argument(
-        "--controller",
-        choices=["adaptive", "baseline"],
-        help="sets SYS_CTRL after the parameter file (default: adaptive)",
-    )
-    p.add_argument(
-        "--home",
-        type=_home,
-        default=PX4_SITL_HOME,
-        metavar="LAT,LON,ALT|first",
-        help="geodetic origin of the local frame (default PX4 SITL's 47.397742,"
-        "8.545594,488); 'first': the first GPS fix and the first baro reading",
-    )
-    p.add_argument(
-        "--tlog",
-        type=Path,
-        default=Path("ams_fc.tlog"),
-        metavar="FILE",
-        help="telemetry log of the ground links (default ams_fc.tlog)",
-    )
-    p.add_argument("--tlog-plant", action="store_true", help="log the plant link too")
-    p.add_argument(
-        "--ulog",
-        type=Path,
-        metavar="FILE",
-        help="ULog flight log (.ulg, PX4's format: pyulog, Flight Review, PlotJuggler read it)",
-    )
-    p.add_argument(
-        "--stats",
-        type=Path,
-        metavar="FILE",
-        help="JSON counters (rejections, commands, links), rewritten every second and at exit",
-    )
-    p.add_argument(
-        "--ready-file",
-        type=Path,
-        metavar="FILE",
-        help="written (JSON: program, pid, addresses) once the FC serves the plant and "
-        "the ground links: a launcher waits for it instead of reading the log",
-    )
-    p.add_argument(
-        "--in-flight",
-        action="store_true",
-        help="the run starts in the air (a scenario's initial hover, plant --start hover): "
-        "align the estimator on the first pose and encoders, then arm in OFFBOARD as soon as "
-        "an offboard setpoint stream flows; the first answer to the plant waits for that",
-    )
-    p.add_argument(
-        "--setpoint-log",
-        type=Path,
-        metavar="FILE",
-        help="every attitude setpoint of the outer loop (.npy; what scoring compares φ, θ to)",
-    )
-    p.add_argument(
-        "--realtime",
-        action="store_true",
-        help="the plant steps on the wall clock (ams-plant --realtime): every task's start "
-        "is measured against the wall clock — lateness p99/max and overruns in --stats",
-    )
-    p.add_argument(
-        "--signing-key",
-        type=Path,
-        metavar="FILE",
-        help="MAVLink 2 signing on the ground links: FILE holds the 32-byte key as 64 hex "
-        "digits, mode 600 (docs/security.md); unsigned commands and setpoints are refused",
-    )
-    p.add_argument(
-        "--allow-unsigned",
-        action="store_true",
-        help="with --signing-key: also accept unsigned input (still refuse forged or "
-        "replayed signatures) while ground stations are being keyed",
-    )
-    p.add_argument(
-        "--rx-rate",
-        type=_positive,
-        default=DEFAULT_RX_RATE,
-        metavar="N",
-        help=f"datagrams parsed per wall second and ground link; a flood beyond it is "
-        f"dropped and counted (default {DEFAULT_RX_RATE:g})",
-    )
-    p.add_argument(
-        "--task-fault",
-        type=_task_fault,
-        action="append",
-        default=[],
-        metavar="NAME@START",
-        help="test hook: firmware task NAME (estimator, commander, outer, inner, mixer) "
-        "raises at every run from START s of simulated time (repeatable; docs/faults.md)",
-    )
-    a = p.parse_args(argv)
-    if a.allow_unsigned and a.signing_key is None:
-        p.error("--allow-unsigned needs --signing-key")
-    bind, plant_port, ground = link_options(a)
-    return Options(
-        plant_port=plant_port,
-        bind=bind,
-        ground=ground,
-        mass_error=a.mass_error,
-        vehicle_config=a.vehicle_config,
-        param_file=a.param_file,
-        controller=a.controller,
-        home=a.home,
-        tlog=a.tlog,
-        tlog_plant=a.tlog_plant,
-        ulog=a.ulog,
-        stats=a.stats,
-        ready_file=a.ready_file,
-        in_flight=a.in_flight,
-        setpoint_log=a.setpoint_log,
-        realtime=a.realtime,
-        signing_key=a.signing_key,
-        allow_unsigned=a.allow_unsigned,
-        rx_rate=a.rx_rate,
-        task_faults=tuple(a.task_fault),
-    )
-
-
-# ---------------------------------------------------------------------------------------------
-# The firmware from the options
-# ---------------------------------------------------------------------------------------------
-
-
-def load_vehicle(path: Path) -> VehicleParams:
-    """The vehicle of a TOML file: its ``[vehicle]`` table, or the file itself.
-
-    Fields left out keep their defaults (Table I of the paper), so a file may say only
-    what differs; unknown keys and wrong types are errors naming the field.
-    """
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"--vehicle-config {path}: {err}") from None
-    table = data.get("vehicle", data)
-    try:
-        return from_mapping(VehicleParams, table, path="vehicle", partial=True)
-    except ValueError as err:
-        raise ValueError(f"--vehicle-config {path}: {err}") from None
-
-
-def _param_name(fw: Firmware, path: tuple[str, ...]) -> str:
-    return next(name for name, spec in fw.params.specs.items() if spec.path == path)
-
-
-def build_firmware(options: Options) -> Firmware:
-    """The firmware the options describe; ``ValueError`` names what is wrong."""
-    vehicle = (
-        VehicleParams() if options.vehicle_config is None else load_vehicle(options.vehicle_config)
-    )
-    try:
-        nominal = vehicle.with_mass_error(options.mass_error)
-    except ValueError as err:
-        raise ValueError(f"--mass-error: {err}") from None
-    fw = Firmware(nominal, FirmwareConfig())
-    if options.param_file is not None:
-        path = options.param_file
-        try:
-            entries = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, tomllib.TOMLDecodeError) as err:
-            raise ValueError(f"--param-file {path}: {err}") from None
-        for name, value in entries.items():
-            if not isinstance(value, int | float):  # TOML booleans are ints: 0/1
-                raise ValueError(f"--param-file {path}: {name}: must be a number, got {value!r}")
-            try:
-                fw.params.set(name, value)
-            except (ValueError, OverflowError) as err:
-                raise ValueError(f"--param-file {path}: {err}") from None
-    if options.controller is not None:
-        name = _param_name(fw, ("system", "controller"))
-        fw.params.set(name, fw.params.specs[name].choices.index(options.controller))
-    if fw.params.config.system.output != "rotors":
-        raise ValueError(
-            f"{_param_name(fw, ('system', 'output'))}: the MAVLink plant link carries rotor "
-            "speeds (HIL_ACTUATOR_CONTROLS); wrench output needs the in-process runner"
-        )
-    fw.reset(0)
-    for name, start_us in options.task_faults:
-        try:
-            fw.inject_task_fault(name, start_us)
-        except ValueError as err:
-            raise ValueError(f"--task-fault {err}") from None
-    return fw
-
-
-# ---------------------------------------------------------------------------------------------
-# The plant link: messages → measurements (PX4's simulator_mavlink)
-# ---------------------------------------------------------------------------------------------
-
-
-class PlantInput:
-    """Turns plant messages into the firmware's measurement topics.
-
-    Aiding messages (ATT_POS_MOCAP, HIL_GPS, ARM_ENC) are queued by :meth:`take` until the
-    next HIL_SENSOR, whose measurements :meth:`sensor` returns; :meth:`drain` then hands the
-    queue over *restamped* with that HIL_SENSOR's time, as PX4 stamps simulator messages on
-    its lockstep clock at receipt (the estimator fuses aiding data at the latest IMU time
-    anyway). Decode errors are counted in :attr:`rejections` by field and reason.
-
-    ``home`` None means "the first fix": it is set by the first HIL_GPS, and the barometer's
-    zero is its first reading; otherwise altitude = ``pressure_alt`` − ``home.alt_m``.
-    """
-
-    def __init__(self, home: Home | None) -> None:
-        self.home = home
-        self._baro_zero = home.alt_m if home is not None else None
-        self.rejections = Rejections()
-        self.ignored: Counter[str] = Counter()
-        self.sensors_seen: set[str] = set()
-        self.pending: list[Measurement] = []
-        self.joint_angles: np.ndarray | None = None  # latest encoder reading (seeding)
-
-    def take(self, msg: mavlink.MAVLink_message) -> None:
-        """Queue the measurement of one aiding message (HIL_SENSOR goes to :meth:`sensor`)."""
-        kind = msg.get_type()
-        try:
-            if kind == "ATT_POS_MOCAP":
-                pose = mm.decode_att_pos_mocap(msg)
-                self._queue("pose", PoseMeasurement(pose.t_us, pose.position, pose.quaternion))
-            elif kind == "HIL_GPS":
-                self._queue("gps", self._gps(mm.decode_hil_gps(msg)))
-            elif kind == "DEBUG_FLOAT_ARRAY" and mm.arm_message_kind(msg) is mm.ARM_ENCODERS:
-                enc = mm.decode_arm_encoders(msg)
-                self.joint_angles = np.array(enc.angles)
-                self._queue("encoders", EncoderMeasurement(enc.t_us, enc.angles))
-            else:  # ground truth (HIL_STATE_QUATERNION), heartbeats, anything else
-                self.ignored[kind] += 1
-        except FieldError as err:
-            self.rejections.add(err.field, err.reason)
-
-    def _queue(self, sensor: str, m: Measurement) -> None:
-        self.sensors_seen.add(sensor)
-        if len(self.pending) >= _MAX_PENDING:  # a plant that sends no HIL_SENSOR: stay bounded
-            self.pending.pop(0)
-            self.ignored["queue_overflow"] += 1
-        self.pending.append(m)
-
-    def _gps(self, fix: mm.GpsFix) -> GpsMeasurement:
-        if self.home is None:
-            self.home = Home(fix.lat_deg, fix.lon_deg, fix.alt_m)
-        h = self.home
-        p = geodesy.geodetic_to_local(
-            fix.lat_deg, fix.lon_deg, fix.alt_m, h.lat_deg, h.lon_deg, h.alt_m
-        )
-        return GpsMeasurement(fix.t_us, p, np.array(fix.velocity))
-
-    def sensor(self, msg: mavlink.MAVLink_message) -> list[Measurement]:
-        """IMU (first: the estimator predicts before it fuses), mag and baro of a HIL_SENSOR."""
-        try:
-            s = mm.decode_hil_sensor(msg)
-        except FieldError as err:
-            self.rejections.add(err.field, err.reason)
-            return []
-        out: list[Measurement] = []
-        if s.accel is not None and s.gyro is not None:
-            self.sensors_seen.add("imu")
-            out.append(ImuMeasurement(s.t_us, s.gyro, s.accel))
-        elif s.accel is not None or s.gyro is not None:  # the filter needs both together
-            self.rejections.add("HIL_SENSOR.fields_updated", "inconsistent")
-        if s.mag is not None:
-            self.sensors_seen.add("mag")
-            out.append(MagMeasurement(s.t_us, s.mag))
-        if s.pressure_alt_m is not None:
-            if self._baro_zero is None:
-                self._baro_zero = s.pressure_alt_m
-            self.sensors_seen.add("baro")
-            out.append(BaroMeasurement(s.t_us, s.pressure_alt_m - self._baro_zero))
-        return out
-
-    def drain(self, t_us: int) -> list[Measurement]:
-        queued, self.pending = self.pending, []
-        return [dataclasses.replace(m, t_us=t_us) for m in queued]
-
-
-def _is_time_beacon(msg: mavlink.MAVLink_message) -> bool:
-    """A HIL_SENSOR of IMU id 0: its ``time_usec`` drives the clock (PX4's rule)."""
-    return msg.get_type() == "HIL_SENSOR" and int(msg.id) == 0
-
-
-# ---------------------------------------------------------------------------------------------
-# The process
-# ---------------------------------------------------------------------------------------------
 
 
 class FcProcess:
@@ -646,7 +218,7 @@ class FcProcess:
                     if link is None:
                         batch = self.plant.recv()
                         self._newest_sensor_us = max(
-                            (int(m.time_usec) for m in batch if _is_time_beacon(m)), default=0
+                            (int(m.time_usec) for m in batch if is_time_beacon(m)), default=0
                         )
                         for msg in batch:
                             self._on_plant(msg)
@@ -710,7 +282,7 @@ class FcProcess:
         if msg.get_type() != "HIL_SENSOR":
             self.input.take(msg)
             return
-        if not _is_time_beacon(msg):  # a secondary IMU: its time does not drive the clock (PX4)
+        if not is_time_beacon(msg):  # a secondary IMU: its time does not drive the clock (PX4)
             self.input.ignored["HIL_SENSOR(id!=0)"] += 1
             return
         self._last_sensor_wall = time.monotonic()
@@ -998,45 +570,3 @@ class FcProcess:
         if path is None:
             return
         write_json_atomic(path, self.stats())
-
-
-def main(argv: list[str] | None = None, beacon: BootBeacon | None = None) -> int:
-    """``beacon``: the boot beacon :mod:`ams_fc.boot` started on this process's ports (the
-    ``ams-fc`` script); it serves them until the firmware is warm, then hands them over."""
-    try:
-        options = parse_args(argv)
-        firmware = build_firmware(options)
-        FcProcess.check(options)
-    except (ValueError, SystemExit) as err:  # bad input (argparse exits 2 itself)
-        if beacon is not None:
-            beacon.stop()
-        if isinstance(err, SystemExit):
-            raise
-        print(f"ams-fc: error: {err}", file=sys.stderr)
-        return 2
-    if not fast_crc_active():
-        print("ams-fc: warning: pymavlink's C CRC (fastcrc) is missing", file=sys.stderr)
-    if options.realtime:
-        print(f"ams-fc: {request_fifo_priority()}", file=sys.stderr, flush=True)
-    if beacon is not None:
-        beacon.phase = "warming up"
-    try:  # before serving: a real-time plant must not meet the kernels' first-call stall
-        spent = warm_up(firmware.vehicle, firmware.params.config, firmware.external_state)
-        print(f"ams-fc: warm-up {spent:.2f} s", file=sys.stderr, flush=True)
-    except RuntimeError as err:  # parameters the synthetic hover cannot arm with
-        print(f"ams-fc: warm-up skipped: {err}", file=sys.stderr, flush=True)
-    if beacon is not None:  # the same ports (a free local port as the beacon got it)
-        summary = beacon.stop()
-        options = dataclasses.replace(options, ground=summary.ground)
-        print(summary.line(), file=sys.stderr, flush=True)
-    try:
-        process = FcProcess(options, firmware)
-    except ValueError as err:
-        print(f"ams-fc: error: {err}", file=sys.stderr)
-        return 2
-    freeze_heap()  # the start-up's objects out of the collector's reach (no 40 ms pauses)
-    return process.run()
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
