@@ -128,7 +128,14 @@ def plant_cmd(port: int, *args: str) -> list[str]:
     return [sys.executable, "-m", "sim_plant.process", "--fc", f"127.0.0.1:{port}", *args]
 
 
-def run_plant(port: int, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+#: A bound on a short plant run, not a speed goal: the first plant of a fresh clone compiles
+#: its numba kernels (tens of seconds of CPU, several times that on a loaded machine).
+PLANT_RUN_BOUND_S = 900.0
+
+
+def run_plant(
+    port: int, *args: str, timeout: float = PLANT_RUN_BOUND_S
+) -> subprocess.CompletedProcess:
     return subprocess.run(
         plant_cmd(port, *args), capture_output=True, text=True, timeout=timeout, cwd=ROOT
     )
@@ -379,7 +386,7 @@ def long_run(fc: FakeFC, log_path: Path, min_sensors: int) -> Iterator[subproces
         cwd=ROOT,
     )
     try:
-        deadline = time.monotonic() + 60.0  # a round trip per exchange: slow when loaded
+        deadline = time.monotonic() + PLANT_RUN_BOUND_S  # a cold compile, then the exchanges
         while fc.sensor_count() < min_sensors:
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the plant did not get going"

@@ -110,14 +110,15 @@ def _nominal():
 
 
 @fault(
-    "MRAC adaptation gains Γ_x = Γ_r = 2e4 (×1000) with the projection box opened 50×: a "
-    "misconfiguration that makes the adaptive loop diverge (inside the default box the "
-    "laws stay bounded even at 1e7)",
+    "MRAC adaptation gains Γ_x = Γ_r = 1e5 (×5000, the parameters' maximum) with the "
+    "projection box opened 50×: a misconfiguration that makes the adaptive loop diverge "
+    "(inside the default box the laws stay bounded even at 1e7; with the stiffer reference "
+    "model of the defaults, 2e4 stays bounded for 10 s)",
     "failed_safe",
     "the divergence failsafe fires within 1.5 s (tilt beyond 60° for 0.3 s) and "
     "terminates; nothing in the firmware becomes NaN",
 )
-@pytest.mark.parametrize("gain", [2e4])
+@pytest.mark.parametrize("gain", [1e5])
 def test_a_diverging_adaptive_loop_triggers_the_divergence_failsafe(gain: float) -> None:
     config = FirmwareConfig(
         mrac=MracConfig(Gamma_x=gain, Gamma_r=gain, gain_radius=50.0),
