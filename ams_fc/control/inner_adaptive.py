@@ -43,6 +43,7 @@ The update is Lyapunov-based: with V = ½ sᵀ M₅ s + ½ θ̃ᵀ Γ⁻¹ θ̃ 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -150,13 +151,29 @@ def _wrap(angle: float) -> float:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+class LawConstants(NamedTuple):
+    """What the compiled law reads besides the state, by name (one argument to unbox)."""
+
+    Lambda: np.ndarray  # (5,) 1/s, Λ_s
+    rate_max: np.ndarray  # (5,) rad/s, the saturation of v = sat(Λ α̃)
+    K_D: np.ndarray  # (5,) N m s
+    joint_bandwidth: float  # 1/s, ω_ζ of the joints' inertia-shaped damping (0: off)
+    Gamma: np.ndarray  # (8,) Γ_θ, diagonal
+    Gamma_d: np.ndarray  # (5,) d̂'s rates
+    d_max: np.ndarray  # (5,) N m, |d̂| ≤ d_max
+    sigma: float  # e-modification of θ̂
+    theta_nominal: np.ndarray  # (8,) θ⁰, the anchor of the e-modification
+    theta_lo: np.ndarray  # (8,) θ̂'s projection box
+    theta_hi: np.ndarray  # (8,)
+    estimate_disturbance: bool
+    geometry: np.ndarray  # rb.pack(nominal vehicle)
+
+
 @njit(cache=True)
-def _law_step(
-    alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, adapt, theta_hat, d_hat,
-    Lambda, rate_max, K_D, joint_bandwidth, Gamma, Gamma_d, d_max, sigma, theta_nominal,
-    theta_lo, theta_hi, estimate_disturbance, geometry,
-):  # fmt: skip
-    """Eqs. (36)–(40) as in the module docstring; returns (τ, s, α̃, θ̂⁺, d̂⁺).
+def _law_step(alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, adapt,
+              theta_hat, d_hat, law):  # fmt: skip
+    """Eqs. (36)–(40) as in the module docstring, with the constants ``law``
+    (:class:`LawConstants`); returns (τ, s, α̃, θ̂⁺, d̂⁺).
 
     Compiled because it runs at 500 Hz on 5-vectors, where numpy's per-call overhead is
     the whole cost. The operations and their order are numpy's (``@`` is the same BLAS
@@ -166,35 +183,41 @@ def _law_step(
     err = alpha - alpha_d
     err[2] = _wrap(err[2])
     err_dot = alpha_dot - alpha_d_dot
-    v = Lambda * err
-    v_dot = Lambda * err_dot
+    v = law.Lambda * err
+    v_dot = law.Lambda * err_dot
     for i in range(v.shape[0]):  # v = sat(Λ α̃): constant, so v̇ = 0, on the limit
-        if abs(v[i]) > rate_max[i]:
-            v[i] = rate_max[i] if v[i] > 0.0 else -rate_max[i]
+        if abs(v[i]) > law.rate_max[i]:
+            v[i] = law.rate_max[i] if v[i] > 0.0 else -law.rate_max[i]
             v_dot[i] = 0.0
     s = err_dot + v
     v_r = alpha_d_dot - v
     a_r = alpha_d_ddot - v_dot
-    Y = regressor(alpha, alpha_dot, v_r, a_r, p_ddot, geometry)
-    tau = Y @ theta_hat - K_D * s
-    if joint_bandwidth > 0.0:  # K_D's joint block ω_ζ M̂_ζζ(ζ): M_ζζ depends on ζ alone
+    Y = regressor(alpha, alpha_dot, v_r, a_r, p_ddot, law.geometry)
+    tau = Y @ theta_hat - law.K_D * s
+    if law.joint_bandwidth > 0.0:  # K_D's joint block ω_ζ M̂_ζζ(ζ): M_ζζ depends on ζ alone
         q = np.zeros(8)
         q[6:8] = alpha[3:5]
-        M = rb.mass_matrix(q, geometry)
+        M = rb.mass_matrix(q, law.geometry)
         for i in range(3, 5):  # α index i is q index 3 + i
             damping = M[3 + i, 6] * s[3] + M[3 + i, 7] * s[4]  # (M̂_ζζ s_ζ)_i
-            tau[i] += K_D[i] * s[i] - joint_bandwidth * damping
-    if estimate_disturbance:
+            tau[i] += law.K_D[i] * s[i] - law.joint_bandwidth * damping
+    if law.estimate_disturbance:
         tau = tau + d_hat
     if adapt:
-        if estimate_disturbance:
-            d_hat = np.clip(d_hat - dt * Gamma_d * s, -d_max, d_max)
+        if law.estimate_disturbance:
+            d_hat = np.clip(d_hat - dt * law.Gamma_d * s, -law.d_max, law.d_max)
         # eq. (40) with the e-modification, then projection onto the box (valid for a
         # diagonal Γ)
         theta = e_modification_step(
-            theta_hat, Y.T @ s, np.sqrt(np.dot(s, s)), Gamma, sigma, theta_nominal, dt
+            theta_hat,
+            Y.T @ s,
+            np.sqrt(np.dot(s, s)),
+            law.Gamma,
+            law.sigma,
+            law.theta_nominal,
+            dt,
         )
-        theta_hat = np.clip(theta, theta_lo, theta_hi)
+        theta_hat = np.clip(theta, law.theta_lo, law.theta_hi)
     return tau, s, err, theta_hat, d_hat
 
 
@@ -215,6 +238,11 @@ class NonlinearAdaptiveController:
         self._theta_hi = c.theta_max_ratio * self.theta_nominal
         self._theta_lo[_AXIAL] = 0.0  # nominal 0 for thin rods: a box around 0 is [0, max]
         self._theta_hi[_AXIAL] = max(c.axial_inertia_max, self.theta_nominal[_AXIAL])
+        self._law = LawConstants(
+            self._Lambda, self._rate_max, self._K_D, float(c.joint_bandwidth), self._Gamma,
+            self._Gamma_d, self._d_max, float(c.sigma), self.theta_nominal, self._theta_lo,
+            self._theta_hi, bool(c.estimate_disturbance), self._geometry,
+        )  # fmt: skip
         self.reset()
 
     def reset(self) -> None:
@@ -247,9 +275,6 @@ class NonlinearAdaptiveController:
         tau, s, err, self.theta_hat, self.d_hat = _law_step(
             alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot,
             p_ddot if c.coupling_feedforward else self._no_coupling, float(dt), bool(adapt),
-            self.theta_hat, self.d_hat, self._Lambda, self._rate_max, self._K_D,
-            c.joint_bandwidth, self._Gamma, self._Gamma_d,
-            self._d_max, c.sigma, self.theta_nominal, self._theta_lo, self._theta_hi,
-            c.estimate_disturbance, self._geometry,
+            self.theta_hat, self.d_hat, self._law,
         )  # fmt: skip
         return InnerLoopOutput(tau=tau, s=s, error=err)

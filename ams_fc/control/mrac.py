@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -195,6 +195,28 @@ def _clip(x: float, limit: float) -> float:
     return min(max(x, -limit), limit)
 
 
+class MracKernelConstants(NamedTuple):
+    """What the compiled step reads besides the state, by name (one argument to unbox)."""
+
+    F_m_v: np.ndarray  # (3, 6) the velocity rows of F_m: the reference acceleration
+    G_m_v: np.ndarray  # (3, 9) the velocity rows of G_m
+    PG: np.ndarray  # (6, 3) P G_n of eqs. (29)–(31)
+    Ad: np.ndarray  # (6, 6) the reference model over one step (first_order_hold)
+    Bd: np.ndarray  # (6, 9)
+    Bd1: np.ndarray  # (6, 9)
+    K_x0: np.ndarray  # (6, 3) the nominal design: the leakage's anchors
+    K_r0: np.ndarray  # (9, 3)
+    D0: np.ndarray  # (3,) N, m_n g e₃
+    K_x_lo: np.ndarray  # the projection boxes
+    K_x_hi: np.ndarray
+    K_r_lo: np.ndarray
+    K_r_hi: np.ndarray
+    D_lo: np.ndarray
+    D_hi: np.ndarray
+    gammas: tuple[float, float, float]  # Γ_x, Γ_r, Γ_d
+    sigmas: tuple[float, float, float]  # σ_x, σ_r, σ_D
+
+
 class MracController:
     """The outer loop, stepped at a fixed rate dt (100 Hz by default)."""
 
@@ -212,17 +234,16 @@ class MracController:
         self._K_r_radius = c.gain_radius * (np.abs(d.K_r) + c.gain_floor)
         self._max_tilt = np.deg2rad(c.max_tilt_deg)
         lim = c.disturbance_max
-        # What _mrac_step reads besides the state, as one tuple (one argument to unbox).
-        self._kernel_constants = (
-            d.F_m[3:6].copy(), d.G_m[3:6].copy(), self._PG,
-            np.ascontiguousarray(self._Ad), np.ascontiguousarray(self._Bd),
-            np.ascontiguousarray(self._Bd1),
-            d.K_x, d.K_r, self._gravity_comp,
-            d.K_x - self._K_x_radius, d.K_x + self._K_x_radius,
-            d.K_r - self._K_r_radius, d.K_r + self._K_r_radius,
-            self._gravity_comp - lim, self._gravity_comp + lim,
-            (float(c.Gamma_x), float(c.Gamma_r), float(c.Gamma_d)),
-            (float(c.sigma_x), float(c.sigma_r), float(c.sigma_D)),
+        self._kernel_constants = MracKernelConstants(
+            F_m_v=d.F_m[3:6].copy(), G_m_v=d.G_m[3:6].copy(), PG=self._PG,
+            Ad=np.ascontiguousarray(self._Ad), Bd=np.ascontiguousarray(self._Bd),
+            Bd1=np.ascontiguousarray(self._Bd1),
+            K_x0=d.K_x, K_r0=d.K_r, D0=self._gravity_comp,
+            K_x_lo=d.K_x - self._K_x_radius, K_x_hi=d.K_x + self._K_x_radius,
+            K_r_lo=d.K_r - self._K_r_radius, K_r_hi=d.K_r + self._K_r_radius,
+            D_lo=self._gravity_comp - lim, D_hi=self._gravity_comp + lim,
+            gammas=(float(c.Gamma_x), float(c.Gamma_r), float(c.Gamma_d)),
+            sigmas=(float(c.sigma_x), float(c.sigma_r), float(c.sigma_D)),
         )  # fmt: skip
         self.reset()
 
@@ -274,36 +295,35 @@ class MracController:
 
 
 @njit(cache=True)
-def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, constants, leak_to_nominal, adapt, dt):
+def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, c, leak_to_nominal, adapt, dt):
     """Eqs. (28)–(31) with the projection, and one step of the reference model (26) with r
     going linearly to ``r_next`` over the step (exact for a ramp); returns
     (u, the reference acceleration, e, K̂_x⁺, K̂_r⁺, D̂⁺, X_m⁺) (the estimates unchanged
     unless ``adapt``).
 
-    Compiled because at 100 Hz its few dozen small products were numpy's per-call
-    overhead; ``@`` is the same BLAS, ‖e‖ is √(e·e) as np.linalg.norm computes it.
+    ``c``: the design's constants (:class:`MracKernelConstants`). Compiled because at
+    100 Hz its few dozen small products were numpy's per-call overhead; ``@`` is the same
+    BLAS, ‖e‖ is √(e·e) as np.linalg.norm computes it.
     """
-    (F_m_v, G_m_v, PG, Ad, Bd, Bd1, K_x0, K_r0, D0, K_x_lo, K_x_hi, K_r_lo, K_r_hi, D_lo, D_hi,
-     gammas, sigmas) = constants  # fmt: skip
     e = X - X_m
     u = K_x_hat.T @ X + K_r_hat.T @ r + D_hat  # eq. (28)
-    accel_ref = F_m_v @ X_m + G_m_v @ r
+    accel_ref = c.F_m_v @ X_m + c.G_m_v @ r
     if adapt:
-        ePG = e @ PG  # eᵀ P G_n, (3,)
+        ePG = e @ c.PG  # eᵀ P G_n, (3,)
         en = np.sqrt(np.dot(e, e))
         # the leakage's target: the nominal design, or zero as printed
         if leak_to_nominal:
-            a_x, a_r, a_d = K_x0, K_r0, D0
+            a_x, a_r, a_d = c.K_x0, c.K_r0, c.D0
         else:
-            a_x, a_r, a_d = np.zeros_like(K_x0), np.zeros_like(K_r0), np.zeros_like(D0)
-        K_x = e_modification_step(K_x_hat, np.outer(X, ePG), en, gammas[0], sigmas[0], a_x, dt)
-        K_r = e_modification_step(K_r_hat, np.outer(r, ePG), en, gammas[1], sigmas[1], a_r, dt)
-        D = e_modification_step(D_hat, ePG, en, gammas[2], sigmas[2], a_d, dt)
+            a_x, a_r, a_d = np.zeros_like(c.K_x0), np.zeros_like(c.K_r0), np.zeros_like(c.D0)
+        K_x = e_modification_step(K_x_hat, np.outer(X, ePG), en, c.gammas[0], c.sigmas[0], a_x, dt)
+        K_r = e_modification_step(K_r_hat, np.outer(r, ePG), en, c.gammas[1], c.sigmas[1], a_r, dt)
+        D = e_modification_step(D_hat, ePG, en, c.gammas[2], c.sigmas[2], a_d, dt)
         # projection onto the boxes around the nominal design
-        K_x_hat = np.clip(K_x, K_x_lo, K_x_hi)
-        K_r_hat = np.clip(K_r, K_r_lo, K_r_hi)
-        D_hat = np.clip(D, D_lo, D_hi)
-    return u, accel_ref, e, K_x_hat, K_r_hat, D_hat, Ad @ X_m + Bd @ r + Bd1 @ (r_next - r)
+        K_x_hat = np.clip(K_x, c.K_x_lo, c.K_x_hi)
+        K_r_hat = np.clip(K_r, c.K_r_lo, c.K_r_hi)
+        D_hat = np.clip(D, c.D_lo, c.D_hi)
+    return u, accel_ref, e, K_x_hat, K_r_hat, D_hat, c.Ad @ X_m + c.Bd @ r + c.Bd1 @ (r_next - r)
 
 
 def first_order_hold(
