@@ -106,6 +106,7 @@ def test_the_payload_response_reads_the_estimate_before_and_5_s_after_the_pick_u
     assert short["error_5s_after_kg"] is None and short["estimate_5s_after_kg"] is None
 
 
+@pytest.mark.sitl  # a 16 s flight in a unit module
 def test_a_pickup_run_reports_and_plots_the_mass_estimate(tmp_path) -> None:
     """`ams-sitl pickup` (in process, 16 s: the pick-up at 10 s and the 5 s after it) puts
     the response in metrics.json and writes mass_estimate.png; the estimate moved toward
