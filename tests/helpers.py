@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import json
 import math
+import os
 import shutil
 import signal
 import socket
@@ -103,6 +104,11 @@ class Sitl:
     plant: subprocess.Popen
     fc_ports: list[int]  # the FC's own port of each ground link (where it listens)
     plant_port: int  # the FC's plant port (where a plant sends)
+    fc_started: float = 0.0  # time.monotonic() when the FC was started
+
+    def fc_stderr(self) -> str:
+        """What the FC has printed so far (its banner lines: boot, warm-up, serving)."""
+        return (self.stats.parent / "fc_stderr.txt").read_text(errors="replace")
 
     def read_stats(self) -> dict:
         """The FC's stats file, once it exists: the FC writes it from the end of its boot
@@ -140,6 +146,7 @@ def sitl(
     fc_args: Sequence[str] = (),
     plant_extra: Sequence[str] = (),
     realtime: bool = False,
+    fc_env: dict[str, str] | None = None,
 ) -> Iterator[Sitl]:
     """`ams-fc` with ``links`` ground links and `ams-plant` landed at the origin, calm.
 
@@ -147,8 +154,9 @@ def sitl(
     127.0.0.1 only, sends each link to a free port, loads ``params`` as its parameter
     file and takes ``fc_args`` as further options (e.g. ``--signing-key``); the plant waits
     for the FC (``--wait-for-fc``), logs its truth and takes ``plant_extra`` options
-    (``--sensor-fault …``). ``realtime``: both on the wall clock. Both are stopped however
-    the block ends.
+    (``--sensor-fault …``). ``realtime``: both on the wall clock. ``fc_env``: the FC's
+    environment (e.g. an empty ``NUMBA_CACHE_DIR``: a first start). Both are stopped however
+    the block ends; ``Sitl.fc_started`` is the monotonic time the FC was started at.
     """
     plant_port, *ports = free_udp_ports(1 + 2 * links)
     ground_ports, local_ports = ports[:links], ports[links:]
@@ -175,11 +183,13 @@ def sitl(
     procs: list[subprocess.Popen] = []
     try:
         with (tmp_path / "fc_stderr.txt").open("w") as err:
+            fc_started = time.monotonic()
             procs.append(
                 subprocess.Popen(
                     command("ams-fc", "ams_fc.mavlink_fc") + args,
                     stderr=err,
                     preexec_fn=default_sigint,  # the tests may Ctrl-C it
+                    env=None if fc_env is None else {**os.environ, **fc_env},
                 )
             )
         with (tmp_path / "plant_out.txt").open("w") as out:
@@ -191,7 +201,9 @@ def sitl(
                     preexec_fn=default_sigint,
                 )
             )
-        yield Sitl(ground_ports, stats, truth, procs[0], procs[1], local_ports, plant_port)
+        yield Sitl(
+            ground_ports, stats, truth, procs[0], procs[1], local_ports, plant_port, fc_started
+        )
     finally:
         for proc in reversed(procs):  # the plant first: it would wait for a dead FC
             stop_process(proc)

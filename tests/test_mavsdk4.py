@@ -1,34 +1,32 @@
 """The current MAVSDK-Python (PyPI ``mavsdk`` 4.x: the native binding, no ``mavsdk_server``)
-flies the real `ams-plant` + `ams-fc` as it flies PX4 SITL.
+flies the real `ams-plant` + `ams-fc` as it flies PX4 SITL — from a first start.
 
-* On a cold numba cache (an empty ``NUMBA_CACHE_DIR``: the first start after an install)
-  it discovers the vehicle within 5 s of `ams-fc` starting — the boot heartbeat
-  (:mod:`ams_fc.boot`) — and its arming is refused while the firmware loads.
-* The flight: health, one setpoint, arm, ``offboard.start()`` (MAVSDK 4 sends a single
+One flow, as a new user meets it, on a cold numba cache (an empty ``NUMBA_CACHE_DIR`` for
+the FC: the first start after an install):
+
+* it discovers the vehicle within 5 s of `ams-fc` starting — the boot heartbeat
+  (:mod:`ams_fc.boot`) — and its arming is refused while the firmware compiles and loads;
+* then the flight: health, one setpoint, arm, ``offboard.start()`` (MAVSDK 4 sends a single
   setpoint, switches, and streams only then: PX4's offboardCheck accepts one setpoint
   younger than COM_OF_LOSS_T), two setpoints reached, ``land()`` from 2 m, landed and
   disarmed within 8 s of simulated time (the FC's clock, from the ATTITUDE timestamps).
 
-The flight runs on the usual cache: a cold one would make it wait minutes for numba's
-compilation first, which the boot test already covers. A pymavlink companion streams the
-arm's ``ARM_SP`` (MAVSDK has no API for it, docs/mavlink.md). Every wait is bounded; the
-processes are stopped however the test ends.
+A pymavlink companion streams the arm's ``ARM_SP`` (MAVSDK has no API for it,
+docs/mavlink.md). Every wait is bounded (the boot's by a cold compile on a loaded machine);
+the processes are stopped however the test ends.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-import os
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from mavlink_bridge.transport import free_udp_ports
-from tests.helpers import HOST, ArmCompanion, Sitl, command, first, sitl, stop_process
+from tests.helpers import HOST, ArmCompanion, Sitl, first, sitl
 
 masync = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError  # noqa: E402
@@ -60,39 +58,17 @@ async def _discover(port: int, started: float) -> tuple[Any, Any, float]:
     return mavsdk, drone, time.monotonic() - started
 
 
-def test_mavsdk4_discovers_a_booting_fc_within_5_s_on_a_cold_cache(tmp_path: Path) -> None:
-    plant_port, api, api_local = free_udp_ports(3)
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))  # empty: cold
-    args = ["--bind", HOST, "--plant-port", str(plant_port), "--gcs", f"{HOST}:{api}@{api_local}"]
-    args += ["--tlog", str(tmp_path / "fc.tlog")]
-
-    async def run(started: float) -> tuple[float, str]:
-        mavsdk, drone, found_s = await _discover(api, started)
-        try:
-            with pytest.raises(ActionError) as refused:  # still loading: not armable yet
-                await asyncio.wait_for(ActionAsync(drone).arm(), 10.0)
-            return found_s, str(refused.value)
-        finally:
-            mavsdk.destroy()
-
-    with (tmp_path / "fc_stderr.txt").open("w") as err:
-        started = time.monotonic()
-        fc = subprocess.Popen(command("ams-fc", "ams_fc.boot") + args, stderr=err, env=env)
-    try:
-        found_s, refusal = asyncio.run(run(started))
-        booting = fc.poll() is None and "booted" not in (tmp_path / "fc_stderr.txt").read_text()
-    finally:
-        stop_process(fc)
-    print(f"MAVSDK 4: vehicle found {found_s:.2f} s after ams-fc started; arm: {refusal}")
-    assert found_s < DISCOVERY_S
-    assert booting, "the FC finished booting on a cold cache: the refusal tested nothing"
-
-
 async def _fly(sim: Sitl, log: dict[str, Any]) -> None:
-    mavsdk, drone, log["found_s"] = await _discover(sim.ground_ports[0], time.monotonic())
+    mavsdk, drone, log["found_s"] = await _discover(sim.ground_ports[0], sim.fc_started)
     try:
         action, offboard = ActionAsync(drone), OffboardAsync(drone)
         telemetry = TelemetryAsync(drone)
+        try:  # still compiling and loading: not armable yet, and told so
+            await asyncio.wait_for(action.arm(), 10.0)
+            log["arm_while_booting"] = "accepted"
+        except ActionError as refused:
+            log["arm_while_booting"] = str(refused)
+        log["booting_when_refused"] = "booted" not in sim.fc_stderr()
         clock = {"us": 0}  # the FC's simulated time, from its ATTITUDE stream
 
         async def follow_clock() -> None:
@@ -139,14 +115,20 @@ async def _fly(sim: Sitl, log: dict[str, Any]) -> None:
         mavsdk.destroy()
 
 
-def test_mavsdk4_offboard_after_one_setpoint_flies_lands_and_disarms(tmp_path: Path) -> None:
+def test_mavsdk4_first_start_discovered_in_5_s_then_offboard_flight_lands_and_disarms(
+    tmp_path: Path,
+) -> None:
     log: dict[str, Any] = {}
-    with sitl(tmp_path, links=2) as sim, ArmCompanion(sim.ground_ports[1], JOINTS):
+    cold = {"NUMBA_CACHE_DIR": str(tmp_path / "numba_cache")}  # empty: nothing compiled yet
+    with sitl(tmp_path, links=2, fc_env=cold) as sim, ArmCompanion(sim.ground_ports[1], JOINTS):
         try:
             asyncio.run(asyncio.wait_for(_fly(sim, log), BOOT_TIMEOUT_S + 6 * PHASE_TIMEOUT_S))
         finally:
             print("MAVSDK 4 flight:", log)
         stats = sim.wait_stats(lambda st: not st["armed"])
+    assert log["found_s"] < DISCOVERY_S, log
+    assert log["arm_while_booting"] != "accepted", log
+    assert log["booting_when_refused"], "the FC had booted: the refusal tested nothing"
     assert log["mode"] == "OFFBOARD"
     assert 0.0 < log["land_to_disarm_sim_s"] < LAND_SIM_S, log
     commands = stats["ground"]["commands"]
