@@ -292,6 +292,7 @@ class BaselinePositionController:
         _require_dt(dt)
         _require_finite("setpoint", sp.position, sp.velocity, sp.acceleration, sp.yaw)
         _require_finite("state", state.position, state.velocity, state.euler)
+        sp = sp.at(state.t_us)  # the setpoint at the state's time (docs/firmware.md)
         cfg = self.config.position
         vel_sp = sp.velocity + self._pos_p * (sp.position - state.position)
         horizontal = math.hypot(vel_sp[0], vel_sp[1])
@@ -360,6 +361,7 @@ class BaselineAttitudeController:
         _require_finite(
             "state", state.euler, state.omega_body, state.joint_angles, state.joint_rates
         )
+        sp = sp.at(state.t_us)  # the joints' references at the state's time
         rate_sp = self._att_p * attitude_error(state.euler, att_sp.euler)
         rate_sp = np.clip(rate_sp, -self._rate_max, self._rate_max)
         omega = state.omega_body
