@@ -155,14 +155,16 @@ class Scheduler:
             # Advance first: a task that raises must not be re-run at the same due time
             # for ever (the clock would stall); it is counted and the schedule goes on.
             task.next_due_us = due + (1 + missed) * task.period_us
-            start = time.perf_counter()
+            # The thread's CPU time, not the wall clock's: on a loaded machine a task that
+            # was preempted would read as slow (the lateness above is the wall's figure).
+            start = time.thread_time()
             try:
                 task.run(due)
             except Exception as err:  # a work item must not stop the queue
                 task.stats.record_error(err, due)
             else:
                 task.stats.failing_since_us = None
-            task.stats.record(time.perf_counter() - start, late)
+            task.stats.record(time.thread_time() - start, late)
             ran += 1
         self.now_us = max(self.now_us, now_us)
         return ran
