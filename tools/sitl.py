@@ -39,7 +39,7 @@ from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
 from ams_fc.firmware import Firmware, FirmwareConfig
-from ams_fc.gcs.adaptation import adaptive_estimates
+from ams_fc.gcs.adaptation import mass_estimate
 from ams_fc.params import load_param_file
 from ams_fc.topics import EncoderMeasurement, PoseMeasurement, TrajectorySetpoint
 from sim_plant.commands import RotorCommand, WrenchCommand
@@ -149,12 +149,10 @@ def run_inproc(
             firmware.start_in_flight(0)
         firmware.advance_to(t_us)
         if record_mass and t_us % outer_period == 0:
-            estimates = adaptive_estimates(
-                firmware.position_controller, firmware.attitude_controller, truth.g
-            )
-            if estimates:  # M_EST comes first; the baseline holds none
+            mass = mass_estimate(firmware.position_controller, truth.g)
+            if mass is not None:  # the baseline holds none
                 mass_t.append(t_us * 1e-6)
-                mass_kg.append(estimates[0][1])
+                mass_kg.append(mass)
         if failsafe is None and firmware.commander.failsafe is not None:
             failsafe, failsafe_at = firmware.commander.failsafe, t_us * 1e-6
         if scenario.payload_mass and t_us == round(scenario.payload_time * 1e6):

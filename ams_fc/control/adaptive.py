@@ -48,7 +48,7 @@ class AdaptivePositionController:
         sp = sp.at(state.t_us)
         X = np.concatenate([state.position, state.velocity])
         r = np.concatenate([sp.position, sp.velocity, sp.acceleration])
-        ahead = sp.at(state.t_us + round(dt * 1e6))
+        ahead = sp.at(state.t_us + round(self.mrac.dt * 1e6))  # one reference-model step
         r_next = np.concatenate([ahead.position, ahead.velocity, ahead.acceleration])
         out = self.mrac.update(
             X, r, sp.yaw, yaw_now=float(state.euler[2]), adapt=not hold, r_next=r_next

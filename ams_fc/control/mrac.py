@@ -229,15 +229,15 @@ class MracController:
         self._gravity_comp = np.array([0.0, 0.0, nominal_mass * g])
         self._min_lift = c.min_lift * nominal_mass * g
         self._PG = d.P @ d.G_n  # (6, 3)
-        self._Ad, self._Bd, self._Bd1 = first_order_hold(d.F_m, d.G_m, dt)
+        Ad, Bd, Bd1 = first_order_hold(d.F_m, d.G_m, dt)
         self._K_x_radius = c.gain_radius * (np.abs(d.K_x) + c.gain_floor)
         self._K_r_radius = c.gain_radius * (np.abs(d.K_r) + c.gain_floor)
         self._max_tilt = np.deg2rad(c.max_tilt_deg)
         lim = c.disturbance_max
         self._kernel_constants = MracKernelConstants(
             F_m_v=d.F_m[3:6].copy(), G_m_v=d.G_m[3:6].copy(), PG=self._PG,
-            Ad=np.ascontiguousarray(self._Ad), Bd=np.ascontiguousarray(self._Bd),
-            Bd1=np.ascontiguousarray(self._Bd1),
+            Ad=np.ascontiguousarray(Ad), Bd=np.ascontiguousarray(Bd),
+            Bd1=np.ascontiguousarray(Bd1),
             K_x0=d.K_x, K_r0=d.K_r, D0=self._gravity_comp,
             K_x_lo=d.K_x - self._K_x_radius, K_x_hi=d.K_x + self._K_x_radius,
             K_r_lo=d.K_r - self._K_r_radius, K_r_hi=d.K_r + self._K_r_radius,

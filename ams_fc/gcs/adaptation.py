@@ -24,7 +24,7 @@ from __future__ import annotations
 from ams_fc.control.adaptive import AdaptiveAttitudeController, AdaptivePositionController
 from ams_fc.control.regressor import THETA_NAMES
 
-__all__ = ["ESTIMATE_NAMES", "adaptive_estimates"]
+__all__ = ["ESTIMATE_NAMES", "adaptive_estimates", "mass_estimate"]
 
 _D_HAT = ("DH_X", "DH_Y", "DH_Z")
 _THETA = tuple(f"TH_{n.upper()}" for n in THETA_NAMES)
@@ -32,13 +32,21 @@ _DISTURBANCE = ("DI_PHI", "DI_THETA", "DI_PSI", "DI_Z1", "DI_Z2")
 ESTIMATE_NAMES = ("M_EST", *_D_HAT, *_THETA, *_DISTURBANCE)
 
 
+def mass_estimate(position: object, g: float) -> float | None:
+    """``M_EST`` (kg): the mass the outer loop flies with, D̂_z / g (module docstring); None
+    for a position controller that holds no estimate."""
+    if isinstance(position, AdaptivePositionController):
+        return float(position.mrac.D_hat[2]) / g
+    return None
+
+
 def adaptive_estimates(position: object, attitude: object, g: float) -> list[tuple[str, float]]:
     """(name, value) of every estimate the controllers hold; [] for non-adaptive ones."""
     values: list[tuple[str, float]] = []
-    if isinstance(position, AdaptivePositionController):
-        d_hat = position.mrac.D_hat.tolist()
-        values.append(("M_EST", d_hat[2] / g))
-        values += zip(_D_HAT, d_hat, strict=True)
+    mass = mass_estimate(position, g)
+    if mass is not None:
+        values.append(("M_EST", mass))
+        values += zip(_D_HAT, position.mrac.D_hat.tolist(), strict=True)
     if isinstance(attitude, AdaptiveAttitudeController):
         values += zip(_THETA, attitude.law.theta_hat.tolist(), strict=True)
         values += zip(_DISTURBANCE, attitude.law.d_hat.tolist(), strict=True)
