@@ -4,7 +4,8 @@
            [--mass-error D] [--vehicle-config FILE] [--param-file FILE]
            [--controller adaptive|baseline] [--home LAT,LON,ALT|first]
            [--tlog FILE] [--tlog-plant] [--ulog FILE] [--stats FILE]
-           [--signing-key FILE [--allow-unsigned]] [--rx-rate N]
+           [--signing-key FILE [--allow-unsigned]] [--rx-rate N] [--realtime]
+           [--in-flight] [--setpoint-log FILE] [--ready-file FILE]
            [--task-fault NAME@START ...]
 
 Links (docs/fc_process.md has the details):
@@ -21,7 +22,9 @@ Links (docs/fc_process.md has the details):
   with ``--signing-key`` it signs what it sends and refuses unsigned, forged and replayed
   input (docs/security.md).
 
-There is no real-time mode: the firmware's clock is the plant's. While no plant sends
+In lockstep the firmware's clock is the plant's; with ``--realtime`` the plant runs on
+the wall clock and the FC measures its tasks' lateness and the link's latency
+(docs/network_faults.md). While no plant sends
 (before the first HIL_SENSOR, or more than a second of wall time without one) the ground
 links are still served and HEARTBEAT and SYS_STATUS go out once a wall-clock second, so a
 ground station connects and sees a vehicle that cannot arm yet.
