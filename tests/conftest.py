@@ -21,12 +21,19 @@ has the lanes' commands and times.
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
 LANE_NAMES = ("unit", "sitl", "realtime")
 _TESTS = Path(__file__).resolve().parent
+#: Bound of the kernels' compilation before the session (it took ≈ 70 s on the 2-core VM,
+#: quiet): past it something hangs, and the tests go on compiling where they need to.
+PRECOMPILE_TIMEOUT_S = 1800.0
 
 #: test module (path under tests/) → its lane
 LANES = {
@@ -101,3 +108,44 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         lane = lane_of(item)
         if not item.get_closest_marker(lane):
             item.add_marker(lane)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Fill numba's cache once before the workers start (``tools/precompile.py``).
+
+    On a fresh clone every worker and every ``ams-fc``/``ams-plant`` a test starts would
+    otherwise compile the same kernels side by side (the suite took 12 min 39 s so, cold).
+    Runs in the session's controller only (xdist calls this hook before it starts the
+    workers), one process per part, in parallel. A failure is reported, not fatal: the
+    tests then compile what they call, and show what is broken.
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER") or session.config.option.collectonly:
+        return
+    start = time.monotonic()
+    cmd = [sys.executable, "-m", "tools.precompile", "--part"]
+    parts = ("firmware", "rest")
+    procs = [
+        subprocess.Popen([*cmd, part], cwd=_TESTS.parent, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+        for part in parts
+    ]  # fmt: skip
+    failed = []
+    for part, proc in zip(parts, procs, strict=True):
+        try:
+            _, err = proc.communicate(
+                timeout=max(1.0, PRECOMPILE_TIMEOUT_S - (time.monotonic() - start))
+            )
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+            err = f"timed out after {PRECOMPILE_TIMEOUT_S:.0f} s"
+        if proc.returncode != 0:
+            failed.append(
+                f"{part}: {err.strip().splitlines()[-1] if err.strip() else proc.returncode}"
+            )
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        outcome = "; ".join(failed) if failed else "ok"
+        reporter.write_line(
+            f"numba kernels precompiled in {time.monotonic() - start:.1f} s ({outcome})"
+        )

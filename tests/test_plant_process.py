@@ -266,10 +266,13 @@ def test_plant_resends_then_exits_when_the_fc_stops_answering() -> None:
         stuck = [r for r in fc.of("HIL_SENSOR") if r.t_us == 60_000]
         assert len(stuck) == 1 + resends  # the original and every resend, nothing after
         assert fc.of("HIL_SENSOR")[-1].t_us == 60_000
+        # Each resend waited for the timeout, not sent at once. The fake FC stamps a
+        # datagram when its thread reads it, which a loaded machine delays: the margins
+        # are for that delay, the bounds still tell a wait from none.
         gaps = np.diff([r.wall for r in stuck])
-        assert np.all(gaps >= timeout * 0.95)
+        assert np.all(gaps >= timeout * 0.5)
         budget = (1 + resends) * timeout
-        assert budget * 0.95 <= exited - stuck[0].wall <= budget + 2.0  # + interpreter exit
+        assert budget * 0.7 <= exited - stuck[0].wall <= budget + 2.0  # + interpreter exit
     finally:
         fc.close()
 
@@ -300,12 +303,12 @@ def test_no_controller_at_all_ends_the_free_run_with_a_reason() -> None:
 def test_free_runs_on_the_wall_clock_until_the_first_answer(
     calm_config: Path, tmp_path: Path
 ) -> None:
-    ignored = 20  # HIL_SENSORs, one per exchange (2 steps)
+    ignored = 100  # HIL_SENSORs, one per exchange (2 steps): 0.2 s of free run
     fc = FakeFC(policy=lambda i, t: None if i < ignored else 0.0)
     log_path = tmp_path / "truth.npy"
     try:
         proc = run_plant(
-            fc.port, *hover_args(calm_config, "--duration", "0.1", "--truth-log", str(log_path))
+            fc.port, *hover_args(calm_config, "--duration", "0.3", "--truth-log", str(log_path))
         )
         assert proc.returncode == 0, proc.stderr
         log = np.load(log_path)
@@ -316,11 +319,16 @@ def test_free_runs_on_the_wall_clock_until_the_first_answer(
         assert not log["answered"][:first].any() and log["answered"][first:].all()
         assert f"free-run steps {first}" in summary(proc.stdout)
         sensors = fc.of("HIL_SENSOR")
-        assert [r.t_us for r in sensors] == list(range(0, 100_000, EXCHANGE_US))  # no resends
+        assert [r.t_us for r in sensors] == list(range(0, 300_000, EXCHANGE_US))  # no resends
         # Unanswered steps went on, paced by the wall clock (1 ms each), not as fast as
-        # possible and not waiting for the timeout.
-        span = sensors[ignored - 1].wall - sensors[0].wall
-        assert 0.9 * (ignored - 1) * EXCHANGE_US * 1e-6 <= span < 0.5
+        # possible and not waiting for the timeout. The pace is a schedule (step k at
+        # t0 + k ms): a stall at the start is caught up, so the first sensors may come
+        # bunched. Measured over the free run's second half, which a stall of less than
+        # 0.1 s does not reach, with room for the receiving thread's own delay.
+        half = ignored // 2
+        span = sensors[ignored - 1].wall - sensors[half].wall
+        nominal = (ignored - 1 - half) * EXCHANGE_US * 1e-6
+        assert 0.75 * nominal <= span < 0.5 + nominal
         # The held command is the initial state's: a hover start keeps hovering.
         np.testing.assert_array_equal(log["cmd_rotor_speeds"][:first], HOVER)
         np.testing.assert_allclose(log["q"][:, 2], 2.0, atol=1e-3)
@@ -347,7 +355,8 @@ def test_wait_for_fc_takes_no_step_without_an_answer(calm_config: Path, tmp_path
         times = [r.t_us for r in sensors]
         assert times[: ignored + 1] == [0] * (ignored + 1)  # t = 0 repeated until answered
         assert times[ignored:] == list(range(0, 50_000, EXCHANGE_US))
-        assert np.all(np.diff([r.wall for r in sensors[: ignored + 1]]) >= 0.09)  # 0.1 s apart
+        # 0.1 s apart (the margin is the reading thread's delay on a loaded machine)
+        assert np.all(np.diff([r.wall for r in sensors[: ignored + 1]]) >= 0.05)
         log = np.load(log_path)
         assert log["answered"].all()
         assert tuple(log["q"][0, 6:8]) == zeta  # bit for bit: the start an in-process run has

@@ -1,0 +1,69 @@
+"""``python -m tools.precompile``: fill numba's cache before anything else needs it.
+
+Every kernel of the tree is ``@njit(cache=True)``: the first process to call one compiles
+it (about 80 s of CPU for the whole tree on the 2-core VM, the inner loop's law and the
+regressor the largest part) and every later process loads the machine code. On a fresh
+clone, several processes started at once — the test suite's workers, and the ``ams-fc``
+and ``ams-plant`` each of their tests starts — would each compile the same kernels,
+side by side. Run first, this compiles each once: short in-process flights that reach
+every kernel a run calls (both controllers, both fidelities, the payload change, the
+scoring), split in ``--part``\\ s that can run in parallel processes.
+
+The test suite runs it from ``tests/conftest.py`` before its workers start (both parts
+at once, one per core); a user may run it after installing. It only ever saves time:
+a kernel it did not reach still compiles where it is first called.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+
+from numba.core.event import install_timer
+
+__all__ = ["PARTS", "main", "precompile"]
+
+#: part → the short runs (scenario, fidelity, controller) whose kernels it compiles. The
+#: firmware's kernels are the bulk; the second part takes the plant's with the rest.
+PARTS: dict[str, tuple[tuple[str, str, str], ...]] = {
+    "firmware": (("I", "firmware", "adaptive"),),
+    "rest": (("pickup", "firmware", "baseline"), ("I", "paper", "adaptive")),
+}
+_SCORED_S = 0.2  # of the scoring window, so the scoring's kernels run too
+
+
+def precompile(parts: tuple[str, ...] = tuple(PARTS)) -> float:
+    """Fly the short runs of ``parts`` in this process; returns the seconds compiling."""
+    from tools.run_spec import RunSpec  # the runner imports the whole stack
+    from tools.scenario import load_scenario
+    from tools.sitl import run_inproc
+
+    spent: list[float] = []
+    with install_timer("numba:compile", spent.append):
+        for part in parts:
+            for scenario, fidelity, controller in PARTS[part]:
+                duration = load_scenario(scenario).score_start + _SCORED_S
+                spec = RunSpec(
+                    scenario, fidelity=fidelity, controller=controller, duration=duration
+                )
+                with contextlib.redirect_stdout(sys.stderr):
+                    run_inproc(spec)
+    return sum(spent)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tools.precompile", description=__doc__)
+    parser.add_argument(
+        "--part", choices=sorted(PARTS), action="append", help="default: every part"
+    )
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    compiled = precompile(tuple(args.part or PARTS))
+    print(f"precompile: {compiled:.1f} s compiling, {time.perf_counter() - start:.1f} s in all")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
