@@ -102,12 +102,28 @@ def lane_of(item: pytest.Item) -> str:
     return LANES[module]
 
 
+#: Modules started before every other (the rest: the flights, then the unit lane).
+#: xdist hands a worker whole modules (``--dist loadscope``) in the order collected; the
+#: longest started last would run alone at the end while the other core idles. The MAVSDK 4
+#: flow compiles the FC's kernels on an empty cache (≈ 90 s): it goes first.
+LONGEST_FIRST = ("test_mavsdk4.py",)
+
+
+def _schedule_rank(item: pytest.Item) -> tuple[int, int]:
+    """Sort key: the longest modules, the flights, then the many short unit tests, which
+    fill the workers' tails evenly."""
+    module = Path(item.path).resolve().relative_to(_TESTS).as_posix()
+    first = LONGEST_FIRST.index(module) if module in LONGEST_FIRST else len(LONGEST_FIRST)
+    return first, item.get_closest_marker("unit") is not None
+
+
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects on the marks
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         lane = lane_of(item)
         if not item.get_closest_marker(lane):
             item.add_marker(lane)
+    items.sort(key=_schedule_rank)  # stable: each module's own order is kept
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
@@ -115,12 +131,14 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
     On a fresh clone every worker and every ``ams-fc``/``ams-plant`` a test starts would
     otherwise compile the same kernels side by side (the suite took 12 min 39 s so, cold).
-    Runs in the session's controller only (xdist calls this hook before it starts the
-    workers), one process per part, in parallel. A failure is reported, not fatal: the
+    Runs in the controller of a distributed session only (xdist calls this hook before it
+    starts the workers), one process per part, in parallel. A failure is reported, not fatal: the
     tests then compile what they call, and show what is broken.
     """
-    if os.environ.get("PYTEST_XDIST_WORKER") or session.config.option.collectonly:
-        return
+    option = session.config.option
+    workers = getattr(option, "numprocesses", None) or 0  # xdist has resolved "auto" by now
+    if os.environ.get("PYTEST_XDIST_WORKER") or option.collectonly or not workers:
+        return  # a worker, or a serial run (``-n 0``: one process compiles what it calls)
     start = time.monotonic()
     cmd = [sys.executable, "-m", "tools.precompile", "--part"]
     parts = ("firmware", "rest")

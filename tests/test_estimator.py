@@ -668,3 +668,70 @@ def test_prediction_jacobian_matches_the_strapdown():
             perturbed.b_g - nominal.b_g, perturbed.b_a - nominal.b_a,
         ])  # fmt: skip
         np.testing.assert_allclose(nominal.F @ dx, err, atol=2e-8)
+
+
+# ----------------------------------------------------------------------- arm steady state
+
+
+def _arm_readings(draw_dt: Callable[[int], int], n: int, outliers: Iterable[int], seed: int):
+    """(t_us, z) of a smoothly moving arm read by a noisy 12-bit encoder; ``outliers``:
+    the readings that are 0.5 rad off (gated, or a restart when ten come in a row)."""
+    rng = np.random.default_rng(seed)
+    bad, t, out = set(outliers), 0, []
+    for k in range(n):
+        t += draw_dt(k)
+        zeta = np.array([0.3 * math.sin(2.0 * t * 1e-6), -0.5 + 0.2 * math.cos(3.0 * t * 1e-6)])
+        z = zeta + math.radians(0.02) * rng.standard_normal(2) + (0.5 if k in bad else 0.0)
+        out.append((t, np.round(z / (2 * math.pi / 4096)) * (2 * math.pi / 4096)))
+    return out
+
+
+def _fly_arm(readings, steady: bool, monkeypatch: pytest.MonkeyPatch):
+    import ams_fc.estimation.arm as arm_module
+
+    with monkeypatch.context() as m:
+        if not steady:  # the full form only: P never counts as converged
+            m.setattr(arm_module, "_STEADY_RTOL", -1.0)
+        f = arm_module.ArmEstimator(ArmConfig(), Gate(GateConfig().probability))
+        rows, modes = [], []
+        for t, z in readings:
+            accepted, nis = f.update(t, z)
+            rows.append([*f.kf.x, accepted, nis])
+            modes.append(f.steady)
+    return np.array(rows), modes, f
+
+
+def test_the_arm_filter_steady_state_is_the_full_filter(monkeypatch: pytest.MonkeyPatch) -> None:
+    """filterpy's steady-state forms take over once P⁺ stops moving and give the full
+    form's estimate; a gated reading, a new Δt and a restart return to the full form, with
+    the fixed point's covariance, and it converges again."""
+    n = 4000
+    dt = lambda k: 8_000 if 2500 <= k < 3000 else 4_000  # noqa: E731 — a rate change
+    outliers = [1500, *range(2000, 2010)]  # one gated reading; ten in a row: a restart
+    readings = _arm_readings(dt, n, outliers, seed=3)
+    full, full_modes, reference = _fly_arm(readings, steady=False, monkeypatch=monkeypatch)
+    fast, modes, f = _fly_arm(readings, steady=True, monkeypatch=monkeypatch)
+    assert not any(full_modes)
+    np.testing.assert_array_equal(fast[:, 4], full[:, 4])  # the same readings accepted
+    np.testing.assert_allclose(fast[:, 0:2], full[:, 0:2], rtol=0, atol=1e-12)  # rad
+    np.testing.assert_allclose(fast[:, 2:4], full[:, 2:4], rtol=0, atol=1e-9)  # rad/s
+    np.testing.assert_allclose(fast[:, 5], full[:, 5], rtol=1e-6)  # NIS
+    # It was steady most of the time, and left it where it must.
+    assert sum(modes) > 0.7 * n
+    assert not modes[1500] and not modes[2009] and not modes[2500] and not modes[3000]
+    assert modes[1499] and modes[-1]
+    assert f.reinitializations == reference.reinitializations >= 1
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    periods=st.lists(st.sampled_from([2_000, 4_000, 4_000, 4_000]), min_size=300, max_size=600),
+    outliers=st.sets(st.integers(0, 599), max_size=8),
+)
+def test_any_reading_pattern_gives_the_full_filters_estimate(periods, outliers) -> None:
+    readings = _arm_readings(lambda k: periods[k], len(periods), outliers, seed=1)
+    with pytest.MonkeyPatch.context() as mp:
+        full, _, _ = _fly_arm(readings, steady=False, monkeypatch=mp)
+        fast, _, _ = _fly_arm(readings, steady=True, monkeypatch=mp)
+    np.testing.assert_array_equal(fast[:, 4], full[:, 4])
+    np.testing.assert_allclose(fast[:, 0:4], full[:, 0:4], rtol=0, atol=1e-9)
