@@ -7,7 +7,9 @@ clone, several processes started at once — the test suite's workers, and the `
 and ``ams-plant`` each of their tests starts — would each compile the same kernels,
 side by side. Run first, this compiles each once: short in-process flights that reach
 every kernel a run calls (both controllers, both fidelities, the payload change, the
-scoring), split in ``--part``\\ s that can run in parallel processes.
+scoring), and one call of each function of the public dynamics API (``sim_plant.dynamics``:
+its Coriolis matrix differentiates the mass matrix by complex step, a kernel signature of
+its own), split in ``--part``\\ s that can run in parallel processes.
 
 The test suite runs it from ``tests/conftest.py`` before its workers start (both parts
 at once, one per core); a user may run it after installing. It only ever saves time:
@@ -42,6 +44,8 @@ def precompile(parts: tuple[str, ...] = tuple(PARTS)) -> float:
 
     spent: list[float] = []
     with install_timer("numba:compile", spent.append):
+        if "rest" in parts:
+            _call_the_dynamics_api()
         for part in parts:
             for scenario, fidelity, controller in PARTS[part]:
                 duration = load_scenario(scenario).score_start + _SCORED_S
@@ -51,6 +55,23 @@ def precompile(parts: tuple[str, ...] = tuple(PARTS)) -> float:
                 with contextlib.redirect_stdout(sys.stderr):
                     run_inproc(spec)
     return sum(spent)
+
+
+def _call_the_dynamics_api() -> None:
+    import numpy as np
+
+    from sim_plant import dynamics
+
+    q, qd = np.full(8, 0.1), np.full(8, 0.2)
+    dynamics.forward_dynamics(q, qd, np.zeros(8))
+    dynamics.mass_matrix(q)
+    dynamics.bias(q, qd)
+    dynamics.gravity_vector(q)
+    dynamics.coriolis_matrix(q, qd)
+    dynamics.mass_matrix_derivatives(q)
+    dynamics.total_energy(q, qd)
+    dynamics.end_effector_position(q)
+    dynamics.body_moment_to_tau(q, np.zeros(3))
 
 
 def main(argv: list[str] | None = None) -> int:
