@@ -57,3 +57,19 @@ def test_a_second_process_loads_every_kernel_from_the_cache() -> None:
         runs.append(json.loads(run.stdout.splitlines()[-1])["compile_s"])
     print(f"numba compilation: first process {runs[0]:.2f} s, second {runs[1]:.2f} s")
     assert runs[1] == 0.0
+
+
+def test_the_kernels_compile_at_o1_unless_numba_opt_says_otherwise() -> None:
+    """ams_common sets numba's level (its docstring: the same bits, less compile time),
+    also when numba was imported first, and leaves a NUMBA_OPT the user set alone."""
+    import os
+
+    probe = "import numba, ams_common; from numba.core import config; print(int(config.OPT))"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_OPT"}
+    levels = [
+        subprocess.run(
+            [sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, env=e
+        ).stdout.strip()
+        for e in (env, {**env, "NUMBA_OPT": "3"})
+    ]
+    assert levels == ["1", "3"]
