@@ -103,7 +103,8 @@ def lane_of(item: pytest.Item) -> str:
 
 
 #: Modules started before every other (the rest: the flights, then the unit lane).
-#: xdist hands a worker whole modules (``--dist loadscope``) in the order collected; the
+#: xdist hands a worker whole modules (``--dist loadscope``) in the order collected (with
+#: ``--no-loadscope-reorder``: by default it puts the modules with most tests first); the
 #: longest started last would run alone at the end while the other core idles. The MAVSDK 4
 #: flow compiles the FC's kernels on an empty cache (≈ 90 s): it goes first.
 LONGEST_FIRST = ("test_mavsdk4.py",)
