@@ -27,10 +27,9 @@ in-memory one rounded to float32.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from ams_common.rotations import quat_from_euler
 from ams_fc.topics import (
     ActuatorOutputs,
     AttitudeSetpoint,
@@ -141,22 +140,11 @@ def _ned(v: np.ndarray) -> list[float]:
 
 
 def _quaternion_ned(euler: np.ndarray) -> list[float]:
-    """The FRD → NED quaternion (w x y z) of the FLU → NWU Z-Y-X angles [φ θ ψ].
-
-    In NED the angles are [φ, −θ, −ψ] (mavlink_bridge.frames.euler_nwu_to_ned); the
-    quaternion is the Z-Y-X product's closed form, in scalar math (this runs at 250 Hz).
-    """
+    """The FRD → NED quaternion (w x y z) of the FLU → NWU Z-Y-X angles [φ θ ψ]: in NED the
+    angles are [φ, −θ, −ψ] (mavlink_bridge.frames.euler_nwu_to_ned), in scalar math (this
+    runs at 250 Hz)."""
     phi, theta, psi = euler.tolist()
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(-0.5 * theta), math.sin(-0.5 * theta)
-    cy, sy = math.cos(-0.5 * psi), math.sin(-0.5 * psi)
-    q = [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
-    return q if q[0] >= 0.0 else [-c for c in q]  # canonical sign, as frames does
+    return list(quat_from_euler(phi, -theta, -psi))
 
 
 def vehicle_state_records(s: VehicleState) -> list[tuple[UlogFormat, list]]:
