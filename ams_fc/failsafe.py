@@ -46,7 +46,7 @@ from typing import Literal
 
 import numpy as np
 
-from ams_common.typed_config import require_positive
+from ams_common.typed_config import all_finite, require_positive
 from ams_fc.params import param
 from ams_fc.scheduler import Task
 from ams_fc.topics import TrajectorySetpoint, VehicleState
@@ -187,7 +187,7 @@ class FailsafeMonitor:
     def _diverged(
         self, now_us: int, state: VehicleState, setpoint: TrajectorySetpoint | None
     ) -> bool:
-        if not (np.all(np.isfinite(state.position)) and np.all(np.isfinite(state.euler))):
+        if not (all_finite(state.position) and all_finite(state.euler)):
             return True
         c = self.config
         cos_tilt = math.cos(state.euler[0]) * math.cos(state.euler[1])
