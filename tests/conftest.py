@@ -31,8 +31,8 @@ import pytest
 
 LANE_NAMES = ("unit", "sitl", "realtime")
 _TESTS = Path(__file__).resolve().parent
-#: Bound of the kernels' compilation before the session (it took ≈ 70 s on the 2-core VM,
-#: quiet): past it something hangs, and the tests go on compiling where they need to.
+#: Bound of the kernels' compilation before the session (45–55 s on the 2-core VM, an
+#: empty cache): past it something hangs, and the tests go on compiling where they need to.
 PRECOMPILE_TIMEOUT_S = 1800.0
 
 #: test module (path under tests/) → its lane
@@ -128,43 +128,32 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """Fill numba's cache once before the workers start (``tools/precompile.py``).
+    """Fill numba's cache once before the workers start (``python -m tools.precompile``).
 
     On a fresh clone every worker and every ``ams-fc``/``ams-plant`` a test starts would
     otherwise compile the same kernels side by side (the suite took 12 min 39 s so, cold).
     Runs in the controller of a distributed session only (xdist calls this hook before it
-    starts the workers), one process per part, in parallel. A failure is reported, not fatal: the
-    tests then compile what they call, and show what is broken.
+    starts the workers). A failure is reported, not fatal: the tests then compile what
+    they call, and show what is broken.
     """
     option = session.config.option
     workers = getattr(option, "numprocesses", None) or 0  # xdist has resolved "auto" by now
     if os.environ.get("PYTEST_XDIST_WORKER") or option.collectonly or not workers:
         return  # a worker, or a serial run (``-n 0``: one process compiles what it calls)
     start = time.monotonic()
-    cmd = [sys.executable, "-m", "tools.precompile", "--part"]
-    parts = ("firmware", "rest")
-    procs = [
-        subprocess.Popen([*cmd, part], cwd=_TESTS.parent, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
-        for part in parts
-    ]  # fmt: skip
-    failed = []
-    for part, proc in zip(parts, procs, strict=True):
-        try:
-            _, err = proc.communicate(
-                timeout=max(1.0, PRECOMPILE_TIMEOUT_S - (time.monotonic() - start))
-            )
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
-            err = f"timed out after {PRECOMPILE_TIMEOUT_S:.0f} s"
-        if proc.returncode != 0:
-            failed.append(
-                f"{part}: {err.strip().splitlines()[-1] if err.strip() else proc.returncode}"
-            )
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "tools.precompile"],
+            cwd=_TESTS.parent,
+            capture_output=True,
+            text=True,
+            timeout=PRECOMPILE_TIMEOUT_S,
+        )
+        outcome = "ok" if run.returncode == 0 else run.stdout.strip() or run.stderr.strip()
+    except subprocess.TimeoutExpired:
+        outcome = f"timed out after {PRECOMPILE_TIMEOUT_S:.0f} s"
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     if reporter is not None:
-        outcome = "; ".join(failed) if failed else "ok"
         reporter.write_line(
             f"numba kernels precompiled in {time.monotonic() - start:.1f} s ({outcome})"
         )

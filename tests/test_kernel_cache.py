@@ -73,3 +73,12 @@ def test_the_kernels_compile_at_o1_unless_numba_opt_says_otherwise() -> None:
         for e in (env, {**env, "NUMBA_OPT": "3"})
     ]
     assert levels == ["1", "3"]
+
+
+def test_precompile_refuses_an_unknown_part_in_one_line() -> None:
+    run = subprocess.run(
+        [sys.executable, "-m", "tools.precompile", "--part", "everything"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
+    assert "invalid choice: 'everything'" in run.stderr

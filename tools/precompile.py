@@ -1,7 +1,7 @@
 """``python -m tools.precompile``: fill numba's cache before anything else needs it.
 
 Every kernel of the tree is ``@njit(cache=True)``: the first process to call one compiles
-it (about 80 s of CPU for the whole tree on the 2-core VM, the inner loop's law and the
+it (about 90 s of CPU for the whole tree on the 2-core VM, the inner loop's law and the
 regressor the largest part) and every later process loads the machine code. On a fresh
 clone, several processes started at once — the test suite's workers, and the ``ams-fc``
 and ``ams-plant`` each of their tests starts — would each compile the same kernels,
@@ -9,21 +9,24 @@ side by side. Run first, this compiles each once: short in-process flights that 
 every kernel a run calls (both controllers, both fidelities, the payload change, the
 scoring), and one call of each function of the public dynamics API (``sim_plant.dynamics``:
 its Coriolis matrix differentiates the mass matrix by complex step, a kernel signature of
-its own), split in ``--part``\\ s that can run in parallel processes.
+its own). Its parts run side by side, one process each (``--part`` runs one in this
+process): on two cores the whole tree compiles in ≈ 50 s of wall time.
 
-The test suite runs it from ``tests/conftest.py`` before its workers start (both parts
-at once, one per core); a user may run it after installing. It only ever saves time:
-a kernel it did not reach still compiles where it is first called.
+The test suite runs it from ``tests/conftest.py`` before its workers start; a user may
+run it after installing. It only ever saves time: a kernel it did not reach still
+compiles where it is first called. Exit status 1 if a part failed, with its last line.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
+import subprocess
 import sys
 import time
 
 from numba.core.event import install_timer
+
+from ams_common.cli import CliParser
 
 __all__ = ["PARTS", "main", "precompile"]
 
@@ -74,16 +77,39 @@ def _call_the_dynamics_api() -> None:
     dynamics.body_moment_to_tau(q, np.zeros(3))
 
 
+def _in_parallel(parts: tuple[str, ...]) -> list[str]:
+    """Run each part in a process of its own, all at once; returns the failures' reasons."""
+    procs = {
+        part: subprocess.Popen(
+            [sys.executable, "-m", "tools.precompile", "--part", part],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for part in parts
+    }
+    failed = []
+    for part, proc in procs.items():
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            last = err.strip().splitlines()[-1] if err.strip() else f"exit {proc.returncode}"
+            failed.append(f"{part}: {last}")
+    return failed
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tools.precompile", description=__doc__)
-    parser.add_argument(
-        "--part", choices=sorted(PARTS), action="append", help="default: every part"
-    )
+    parser = CliParser(prog="python -m tools.precompile", description=__doc__.splitlines()[0])
+    parser.add_argument("--part", choices=sorted(PARTS), help="run one part in this process")
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    compiled = precompile(tuple(args.part or PARTS))
-    print(f"precompile: {compiled:.1f} s compiling, {time.perf_counter() - start:.1f} s in all")
-    return 0
+    if args.part is not None:
+        compiled = precompile((args.part,))
+        print(f"precompile {args.part}: {compiled:.1f} s compiling")
+        return 0
+    failed = _in_parallel(tuple(PARTS))
+    outcome = "; ".join(failed) if failed else "ok"
+    print(f"precompile: {time.perf_counter() - start:.1f} s ({outcome})")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -135,10 +135,8 @@ class ArmEstimator:
         """Enter the steady state when an accepted update left P⁺ where the last one did."""
         last, P = self._last_P, self.kf.P
         self._last_P = P if accepted else None
-        converged = last is not None and np.max(np.abs(P - last)) <= _STEADY_RTOL * np.max(
-            np.abs(P)
-        )
-        if accepted and converged:
+        moved = math.inf if last is None else float(np.max(np.abs(P - last)))
+        if accepted and moved <= _STEADY_RTOL * float(np.max(np.abs(P))):
             kf = self.kf
             self._steady = _SteadyState(kf.K.copy(), kf.SI.copy(), kf.P_prior.copy(), P)
 
