@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import pkgutil
 import subprocess
 import sys
@@ -62,8 +63,6 @@ def test_a_second_process_loads_every_kernel_from_the_cache() -> None:
 def test_the_kernels_compile_at_o1_unless_numba_opt_says_otherwise() -> None:
     """ams_common sets numba's level (its docstring: the same bits, less compile time),
     also when numba was imported first, and leaves a NUMBA_OPT the user set alone."""
-    import os
-
     probe = "import numba, ams_common; from numba.core import config; print(int(config.OPT))"
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_OPT"}
     levels = [
