@@ -89,3 +89,18 @@ def test_importing_every_module_loads_no_forbidden_package(package: str) -> None
     assert len(result["modules"]) > 3
     assert package in result["loaded"]
     assert set(result["loaded"]) & FORBIDDEN[package] == set()
+
+
+def test_every_program_reads_its_command_line_with_the_project_parser() -> None:
+    """One rule for bad input everywhere (``ams_common.cli.CliParser``: one line, status 2),
+    so no program of the packages builds a bare ``argparse.ArgumentParser``."""
+    files = [f for package in (*FORBIDDEN, "tools") for f in sorted((ROOT / package).rglob("*.py"))]
+    bare = [
+        str(f.relative_to(ROOT))
+        for f in files
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"), filename=str(f)))
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "ArgumentParser"
+    ]
+    assert bare == []

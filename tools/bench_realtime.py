@@ -21,12 +21,12 @@ add, not their constant latency. The machine's load enters every figure: run it 
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
 from pathlib import Path
 
+from ams_common.cli import CliParser
 from tools.run_spec import RunSpec
 from tools.sitl_mavlink import run_mavlink
 
@@ -89,7 +89,7 @@ def _table(r: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_realtime", description=__doc__.splitlines()[0])
+    p = CliParser(prog="bench_realtime", description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=60.0, help="wall = simulated seconds")
     p.add_argument("--scenario", default="I")
     p.add_argument("--json", type=Path, help="write the figures here")

@@ -18,7 +18,6 @@ All in process, ``firmware`` fidelity, δ = −0.2, scenario ``--scenario`` (def
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ams_common.cli import CliParser
 from sim_plant.config import PlantConfig
 from tools.campaign import CampaignConfig, run_campaign
 from tools.metrics import ErrorLog
@@ -159,7 +159,7 @@ def _table(kind: str, r: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_scaling", description=__doc__.splitlines()[0])
+    p = CliParser(prog="bench_scaling", description=__doc__.splitlines()[0])
     p.add_argument("kind", choices=["duration", "workers", "memory"])
     p.add_argument("--scenario", default="I")
     p.add_argument("--durations", default="10,20,40,80", help="duration: simulated seconds")

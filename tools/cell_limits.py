@@ -14,9 +14,9 @@ end effector's miss of a perfect controller that tilts to reject the run's distu
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 
+from ams_common.cli import CliParser
 from tools.goals import goals
 from tools.metrics import cell_text
 from tools.run_spec import RunSpec
@@ -39,9 +39,7 @@ def ablations(spec: RunSpec) -> dict[str, RunSpec]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m tools.cell_limits", description=__doc__.splitlines()[0]
-    )
+    p = CliParser(prog="python -m tools.cell_limits", description=__doc__.splitlines()[0])
     p.add_argument("scenario")
     p.add_argument("--mass-error", type=float, default=-0.2)
     p.add_argument("--seed", type=int, default=0)

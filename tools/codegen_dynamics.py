@@ -56,7 +56,6 @@ is (m_b + m₁ + m₂) 1). The result is formatted with ``ruff format`` when ruf
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import subprocess
 import sys
@@ -68,6 +67,7 @@ from pathlib import Path
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
+from ams_common.cli import CliParser
 from ams_common.rigid_body import PARAM_FIELDS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -645,7 +645,7 @@ def generate(output: Path = DEFAULT_OUTPUT, fmt: bool = True) -> dict[str, float
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = CliParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT)
     parser.add_argument("--no-format", action="store_true", help="skip `ruff format`")
     parser.add_argument(

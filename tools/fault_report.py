@@ -12,7 +12,6 @@ whose test fails is reported FAILED with the first line of the failure.
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import json
 import os
@@ -21,6 +20,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import pytest
+
+from ams_common.cli import CliParser
 
 ROOT = Path(__file__).resolve().parents[1]
 XFAIL = "NOT MET (expected): "
@@ -126,7 +127,7 @@ def table(results: list[FaultResult]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="fault_report", description=__doc__.splitlines()[0])
+    p = CliParser(prog="fault_report", description=__doc__.splitlines()[0])
     p.add_argument("--stress-s", type=float, default=600.0, help="the stress flight's length")
     p.add_argument("--json", type=Path, help="write the results here")
     p.add_argument("-k", dest="select", help="only the tests matching (pytest -k)")

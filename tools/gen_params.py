@@ -13,11 +13,11 @@ build generates and QGroundControl reads): ``version``, ``parameters`` with ``na
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
+from ams_common.cli import CliParser
 from ams_fc.firmware import PARAM_GROUPS, PARAM_PREFIXES, FirmwareConfig
 from ams_fc.params import ParameterStore, ParamSpec
 
@@ -134,7 +134,7 @@ def parameters_markdown(params: ParameterStore) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.gen_params", description=__doc__)
+    p = CliParser(prog="python -m tools.gen_params", description=__doc__)
     p.add_argument("--check", action="store_true", help="exit 1 if a file is out of date")
     args = p.parse_args(argv)
     params = store()

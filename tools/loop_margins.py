@@ -17,12 +17,12 @@ with the arm at scenario I's (20°, 30°) (the hanging arm adds ~80 % to roll an
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 
 import numpy as np
 
 from ams_common import rigid_body as rb
+from ams_common.cli import CliParser
 from ams_common.vehicle import VehicleParams
 from ams_fc.firmware import FirmwareConfig
 
@@ -76,7 +76,7 @@ def default_margins(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.loop_margins",
+    p = CliParser(prog="python -m tools.loop_margins",
                                 description=__doc__.splitlines()[0])  # fmt: skip
     p.add_argument("--delay-ms", type=float, default=RULE_DELAY_S * 1e3)
     p.add_argument("--uncompensated", action="store_true", help="the bare 20 ms motor")

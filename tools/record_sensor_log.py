@@ -15,7 +15,6 @@ sample time. Format: docs/estimator.md, "Recorded logs".
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ams_common.cli import CliParser
 from ams_common.typed_config import to_mapping
 from ams_common.vehicle import allocation_matrix
 from sim_plant.commands import RotorCommand
@@ -170,7 +170,7 @@ def _seeds(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CliParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0-19", help="seeds, e.g. 0-19 or 0,3,5 (default 0-19)")
     p.add_argument("--duration", type=float, default=6.0, help="simulated seconds (default 6)")
     p.add_argument("--out", default="tests/data", help="output directory (default tests/data)")
