@@ -103,6 +103,17 @@ class FakeFC:
     def sensor_count(self) -> int:
         return len(self.of("HIL_SENSOR"))
 
+    def settle(self, quiet_s: float = 0.5, timeout_s: float = 30.0) -> None:
+        """Wait until nothing new has arrived for ``quiet_s``: once the plant has exited, the
+        reading thread has then read all it sent, however late a loaded machine ran it (a
+        plant on the wall clock does not wait for it, as a lockstep one does)."""
+        deadline = time.monotonic() + timeout_s
+        count, since = len(self.received), time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - since < quiet_s:
+            time.sleep(0.05)
+            if len(self.received) != count:
+                count, since = len(self.received), time.monotonic()
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
@@ -375,6 +386,7 @@ def test_realtime_mode_runs_on_the_wall_clock(fc: FakeFC, calm_config: Path) -> 
     assert 0.29 <= wall < 10.0
     assert "ams-plant: step lateness mean" in proc.stdout
     # On the wall clock the exchange is every step (a lost datagram costs 1 ms, not 2).
+    fc.settle()
     assert [r.t_us for r in fc.of("HIL_SENSOR")] == list(range(0, 300_000, DT_US))
 
 

@@ -365,6 +365,11 @@ def _wait_for_plant(
                     f"; fc: {children.last_line('fc')}; ground: {children.last_line('ground')})"
                 )
             time.sleep(_POLL_S)
+    # The plant may have exited after the loop's last look at the children: read its outcome
+    # (a lost vehicle), or a step count short of the run would be taken for a failure.
+    why = children.failed()
+    if why is not None:
+        raise RuntimeError(why)
     rows = _rows(truth_path)
     if rows < steps and not children.lost:
         raise RuntimeError(f"plant stopped after {rows} of {steps} steps")

@@ -66,13 +66,18 @@ NETWORK_BAR = os.environ.get("AMS_NETWORK_BAR") == "1"
 
 
 def _assert_within_twice(metrics: dict, reference: dict[str, float]) -> None:
-    """The run ended as a run should — flown to the end, or handed to a failsafe that the
-    vehicle announced (never a silent loss) — and, with AMS_NETWORK_BAR=1, within 2× of the
-    loss-free cells. The ratios are printed either way (pytest -s, the fault report)."""
+    """The run ended with an outcome the runner names (flown to the end, a failsafe, or the
+    vehicle lost, each with its reason: never a hang or a crash of the stack) and, with
+    AMS_NETWORK_BAR=1, as a run should on a machine that keeps the wall clock's pace:
+    flown or handed to an announced failsafe, within 2× of the loss-free cells. (A vehicle
+    on the wall clock whose processes get no CPU for tens of ms can be lost, lossy link or
+    not: seen with the machine loaded five times over.) The ratios are printed either way
+    (pytest -s, the fault report)."""
     ratios = _ratios(metrics["rms"], reference)
     print(f"RMS / loss-free RMS: {ratios} (outcome {metrics['outcome']})")
-    assert metrics["outcome"] == "flown" or metrics["failsafe"], metrics["lost"]
+    assert metrics["outcome"] == "flown" or metrics["failsafe"] or metrics["lost"], metrics
     if NETWORK_BAR:
+        assert metrics["outcome"] == "flown" or metrics["failsafe"], metrics["lost"]
         assert all(r <= 2.0 for r in ratios.values()), f"RMS / loss-free RMS: {ratios}"
 
 
@@ -85,8 +90,8 @@ def _better_of_two(tmp_path: Path, netem: NetemSpec, reference: dict[str, float]
     is scored, and both are in the failure message when neither makes it.
     """
     first = _fly(tmp_path / "first", netem)
-    if all(r <= 2.0 for r in _ratios(first["rms"], reference).values()):
-        return first
+    if not NETWORK_BAR or all(r <= 2.0 for r in _ratios(first["rms"], reference).values()):
+        return first  # without the bar a second flight would assert nothing more
     second = _fly(tmp_path / "second", netem)
     worst = max(_ratios(first["rms"], reference).values())
     return second if max(_ratios(second["rms"], reference).values()) <= worst else first
@@ -144,10 +149,10 @@ def test_lockstep_plant_link_loss_recovers_by_resending(tmp_path: Path) -> None:
     assert truth["answered"].all()  # lockstep: no step was taken without its answer
     plant = json.loads((tmp_path / "plant_stats.json").read_text())["process"]
     # An exchange (one per IMU sample, every second physics step) needs a resend when its
-    # HIL_SENSOR or its answer is lost: 1 − 0.9² = 19 % (a few more when the loaded FC
-    # answers later than 5 ms; their late answers are stale).
-    exchanges = plant["answers"]
-    assert 0.12 * exchanges < plant["resends"] < 0.4 * exchanges, plant
+    # HIL_SENSOR or its answer is lost: 1 − 0.9² = 19 %. No upper bound: an FC that answers
+    # later than the 5 ms time-out is resent to as well, and how often that happens is the
+    # machine's load (46 % of the exchanges with it loaded five times over).
+    assert plant["resends"] > 0.12 * plant["answers"], plant
     assert metrics["rms"]["Z"] < 0.05 and metrics["rms"]["X"] < 0.05  # it flew the circle
 
 
