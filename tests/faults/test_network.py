@@ -44,8 +44,10 @@ def _fly(tmp_path: Path, netem: NetemSpec | None = None) -> dict:
 
 
 @pytest.fixture(scope="module")
-def loss_free(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
-    return _fly(tmp_path_factory.mktemp("loss_free"))["rms"]
+def loss_free(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float] | None:
+    """The loss-free real-time cells the 2× bar divides by; flown only when the bar is
+    asserted (AMS_NETWORK_BAR=1, below): otherwise no assertion reads them."""
+    return _fly(tmp_path_factory.mktemp("loss_free"))["rms"] if NETWORK_BAR else None
 
 
 def _ratios(rms: dict[str, float | None], reference: dict[str, float]) -> dict[str, float]:
@@ -65,7 +67,7 @@ def _ratios(rms: dict[str, float | None], reference: dict[str, float]) -> dict[s
 NETWORK_BAR = os.environ.get("AMS_NETWORK_BAR") == "1"
 
 
-def _assert_within_twice(metrics: dict, reference: dict[str, float]) -> None:
+def _assert_within_twice(metrics: dict, reference: dict[str, float] | None) -> None:
     """The run ended with an outcome the runner names (flown to the end, a failsafe, or the
     vehicle lost, each with its reason: never a hang or a crash of the stack) and, with
     AMS_NETWORK_BAR=1, as a run should on a machine that keeps the wall clock's pace:
@@ -73,15 +75,16 @@ def _assert_within_twice(metrics: dict, reference: dict[str, float]) -> None:
     on the wall clock whose processes get no CPU for tens of ms can be lost, lossy link or
     not: seen with the machine loaded five times over.) The ratios are printed either way
     (pytest -s, the fault report)."""
-    ratios = _ratios(metrics["rms"], reference)
-    print(f"RMS / loss-free RMS: {ratios} (outcome {metrics['outcome']})")
+    print(f"RMS: { {c: metrics['rms'][c] for c in CELLS} } (outcome {metrics['outcome']})")
     assert metrics["outcome"] == "flown" or metrics["failsafe"] or metrics["lost"], metrics
-    if NETWORK_BAR:
+    if reference is not None:  # NETWORK_BAR
+        ratios = _ratios(metrics["rms"], reference)
+        print(f"RMS / loss-free RMS: {ratios}")
         assert metrics["outcome"] == "flown" or metrics["failsafe"], metrics["lost"]
         assert all(r <= 2.0 for r in ratios.values()), f"RMS / loss-free RMS: {ratios}"
 
 
-def _better_of_two(tmp_path: Path, netem: NetemSpec, reference: dict[str, float]) -> dict:
+def _better_of_two(tmp_path: Path, netem: NetemSpec, reference: dict[str, float] | None) -> dict:
     """A lossy real-time flight, flown again once if it misses the bar.
 
     On a shared 2-core VM a CPU stall of tens of ms at the wrong instant can diverge the
@@ -90,8 +93,8 @@ def _better_of_two(tmp_path: Path, netem: NetemSpec, reference: dict[str, float]
     is scored, and both are in the failure message when neither makes it.
     """
     first = _fly(tmp_path / "first", netem)
-    if not NETWORK_BAR or all(r <= 2.0 for r in _ratios(first["rms"], reference).values()):
-        return first  # without the bar a second flight would assert nothing more
+    if reference is None or all(r <= 2.0 for r in _ratios(first["rms"], reference).values()):
+        return first  # without the bar (no reference) a second flight would assert nothing
     second = _fly(tmp_path / "second", netem)
     worst = max(_ratios(first["rms"], reference).values())
     return second if max(_ratios(second["rms"], reference).values()) <= worst else first
@@ -111,7 +114,9 @@ def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> Non
     "within 2× of the loss-free real-time run with AMS_NETWORK_BAR=1 (the fault report)",
     "10 % of sensor samples and of actuator commands (the plant holds the last command)",
 )
-def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free: dict) -> None:
+def test_real_time_plant_link_loss_flies_within_twice(
+    tmp_path: Path, loss_free: dict | None
+) -> None:
     metrics = _better_of_two(tmp_path, NetemSpec(plant=LinkFault(loss=0.1)), loss_free)
     _assert_within_twice(metrics, loss_free)
     for direction in ("forward", "back"):
@@ -127,7 +132,7 @@ def test_real_time_plant_link_loss_flies_within_twice(tmp_path: Path, loss_free:
     "10 % of setpoints and telemetry; reordered older ones are ignored (newest wins)",
 )
 def test_real_time_ground_link_loss_and_jitter_flies_within_twice(
-    tmp_path: Path, loss_free: dict
+    tmp_path: Path, loss_free: dict | None
 ) -> None:
     metrics = _better_of_two(tmp_path, NetemSpec(ground=LOSSY), loss_free)
     _assert_within_twice(metrics, loss_free)
