@@ -6,6 +6,7 @@ import json
 import sys
 import types
 
+import numpy as np
 import pytest
 
 from tools import bench, bench_scaling
@@ -99,3 +100,27 @@ def test_rotorpy_section_divides_the_real_time_factors(monkeypatch):
     assert r["rtf_ratio_inproc_over_rotorpy"] == 16.0
     assert r["rtf_ratio_mavlink_over_rotorpy"] == 4.0
     assert r["mavlink"]["cpu_s_per_sim_s"] == {"fc": 0.3, "plant": 0.2}
+
+
+def test_the_equivalence_report_measures_the_largest_differences() -> None:
+    """``tools.equivalence.compare``: trajectory columns [t, q₀…q₇, …] of two runs."""
+    from tools.equivalence import compare
+    from tools.scenario import CELLS
+
+    class Log:
+        def __init__(self, series):
+            self.series = series
+
+        def time_series(self):
+            return self.series
+
+    a = np.zeros((5, 19))
+    b = a.copy()
+    b[3, 1] = 2e-3  # X 2 mm off at one step
+    b[2, 7] = np.deg2rad(0.5)  # ζ₁ 0.5° (column 1 + q index 6)
+    rms_a, rms_b = dict.fromkeys(CELLS, 1.0), {**dict.fromkeys(CELLS, 1.0), "zeta1": 1.05}
+    d = compare(({"rms": rms_a}, Log(a)), ({"rms": rms_b}, Log(b)))
+    assert d["max_position_mm"] == pytest.approx(2.0)
+    assert d["max_angle_deg"]["zeta1"] == pytest.approx(0.5)
+    assert d["max_angle_deg"]["phi"] == 0.0
+    assert d["cells_pct"]["zeta1"] == pytest.approx(5.0) and d["cells_pct"]["X"] == 0.0
