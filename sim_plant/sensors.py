@@ -139,6 +139,11 @@ class ImuConfig:
     accel_noise: float = 0.05  # m/s², σ per sample and axis
     accel_bias_rw: float = 1e-3  # m/s²/√s
     accel_bias_init: float = 0.01  # m/s², σ of the turn-on bias, per axis
+    # Full scale, per axis: a reading beyond it is clipped there, as the sensor's ADC does
+    # (±16 g and ±2000 °/s: the ICM-42688's widest ranges, PX4's HIL_SENSOR ranges). A flight
+    # stays far inside them; a touchdown's impact reaches the accelerometer's.
+    accel_range: float = 16.0 * 9.80665  # m/s²
+    gyro_range: float = math.radians(2000.0)  # rad/s
 
     def __post_init__(self) -> None:
         _check_rate(self.rate_hz)
@@ -147,6 +152,8 @@ class ImuConfig:
             "accel_noise", "accel_bias_rw", "accel_bias_init",
         ):  # fmt: skip
             require_positive(getattr(self, name), name, allow_zero=True)
+        require_positive(self.accel_range, "accel_range")
+        require_positive(self.gyro_range, "gyro_range")
 
 
 @dataclass(frozen=True)
@@ -416,6 +423,16 @@ def isa_temperature_c(altitude_m: float) -> float:
 # ---------------------------------------------------------------------------------------------
 
 
+def _clipped(v: tuple[float, float, float], full_scale: float) -> tuple[float, float, float]:
+    """Each axis clipped to ±full_scale (a reading within it is returned as it is)."""
+    lo = -full_scale
+    return (
+        min(max(v[0], lo), full_scale),
+        min(max(v[1], lo), full_scale),
+        min(max(v[2], lo), full_scale),
+    )
+
+
 class _Imu:
     __slots__ = ("_bias", "_buf", "_rng", "_sa", "_sg", "_t_prev", "_wa", "_wg", "cfg")
 
@@ -449,9 +466,10 @@ class _Imu:
         w0, w1, w2 = truth.omega_body.tolist()
         f0, f1, f2 = truth.specific_force_body.tolist()
         sg, sa = self._sg, self._sa
-        gyro = _frozen((w0 + b[0] + sg * z[0], w1 + b[1] + sg * z[1], w2 + b[2] + sg * z[2]))
-        accel = _frozen((f0 + b[3] + sa * z[3], f1 + b[4] + sa * z[4], f2 + b[5] + sa * z[5]))
-        return ImuSample(t, gyro, accel)
+        rg, ra = self.cfg.gyro_range, self.cfg.accel_range
+        gyro = (w0 + b[0] + sg * z[0], w1 + b[1] + sg * z[1], w2 + b[2] + sg * z[2])
+        accel = (f0 + b[3] + sa * z[3], f1 + b[4] + sa * z[4], f2 + b[5] + sa * z[5])
+        return ImuSample(t, _frozen(_clipped(gyro, rg)), _frozen(_clipped(accel, ra)))
 
     @property
     def bias(self) -> tuple[np.ndarray, np.ndarray]:

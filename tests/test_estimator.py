@@ -49,7 +49,7 @@ from ams_fc.estimation import (
     ticks,
 )
 from ams_fc.estimation.gating import Gate
-from ams_fc.estimation.vehicle_ekf import ATT, DIM_X, VehicleEkf
+from ams_fc.estimation.vehicle_ekf import ATT, DIM_X, POS, VEL, VehicleEkf
 from ams_fc.topics import (
     BaroMeasurement,
     EncoderMeasurement,
@@ -735,3 +735,30 @@ def test_any_reading_pattern_gives_the_full_filters_estimate(periods, outliers) 
         fast, _, _ = _fly_arm(readings, steady=True, monkeypatch=mp)
     np.testing.assert_array_equal(fast[:, 4], full[:, 4])
     np.testing.assert_allclose(fast[:, 0:4], full[:, 0:4], rtol=0, atol=1e-9)
+
+
+def test_a_clipped_accelerometer_axis_gets_px4s_bad_accel_process_noise():
+    """PX4 EKF2 (covariance.cpp): an axis whose accelerometer reading is at full scale gets
+    the process noise σ_c = BADACC_BIAS_PNOISE for that interval. The velocity covariance
+    then grows by R diag(d) Rᵀ, d = σ_c² Δt² − N_a² Δt on the clipped body axis only, and
+    an interval below full scale is the plain filter's to the bit."""
+    imu = EstimatorConfig().ekf.imu
+    dt, gyro = 0.002, [0.1, -0.2, 0.3]
+    inside = [2.0, -1.0, imu.accel_clip * (1.0 - 1e-9)]  # just below full scale
+    clipped = [2.0, -1.0, imu.accel_clip]  # z at full scale
+    plain, hit = _ekf_at(), _ekf_at()
+    for ekf, last in ((plain, inside), (hit, clipped)):
+        ekf.predict(gyro, inside, 0.0)
+        ekf.predict(gyro, last, dt)
+    reference = _ekf_at()  # the filter without the rule: Q alone
+    reference.predict(gyro, inside, 0.0)
+    reference.predict(gyro, inside, dt)
+    np.testing.assert_array_equal(plain.kf.P, reference.kf.P)
+    d = imu.accel_clipped_noise**2 * dt**2 - imu.accel_noise_density**2 * dt
+    z = hit.R[:, 2]  # the clipped body axis, in W
+    grown = hit.kf.P - plain.kf.P
+    # the nominal moved with the larger specific force too (F differs); the noise is what
+    # dominates: compare against the clipped axis's added variance
+    np.testing.assert_allclose(grown[VEL, VEL], d * np.outer(z, z), rtol=1e-3, atol=1e-9)
+    np.testing.assert_allclose(grown[POS, VEL], d * dt / 2 * np.outer(z, z), rtol=1e-3, atol=1e-9)
+    assert d > 100 * imu.accel_noise_density**2 * dt  # a much larger uncertainty than Q's

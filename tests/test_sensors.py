@@ -702,3 +702,20 @@ def test_bad_times_are_refused():
 def test_sensor_names_are_append_only():
     """The seed stream index of each sensor is its position here: never reorder."""
     assert SENSOR_NAMES[:6] == ("imu", "mocap", "gps", "baro", "mag", "encoders")
+
+
+def test_the_imu_clips_at_its_full_scale():
+    """A reading beyond ±accel_range / ±gyro_range is clipped there, per axis, as the ADC
+    does (a touchdown's impact; PX4's HIL_SENSOR ranges are the defaults); within range the
+    reading is untouched."""
+    cfg = profile("lab").imu
+    suite = SensorSuite(profile("lab"), seed=3, physics_dt_us=2_000)
+    spin = (0.0, -2.0 * cfg.gyro_range, 1.0)  # y beyond the gyro's full scale
+    for truth in steps(3, 2_000, specific_force=(0.0, 3.0 * cfg.accel_range, G), omega=spin):
+        for s in suite.sample(truth):
+            if isinstance(s, ImuSample):
+                assert s.accel[1] == cfg.accel_range and s.gyro[1] == -cfg.gyro_range
+                assert abs(s.accel[2] - G) < 1.0 and abs(s.gyro[2] - 1.0) < 0.1
+    assert cfg.accel_range == pytest.approx(16 * 9.80665) and cfg.gyro_range == pytest.approx(
+        math.radians(2000.0)
+    )

@@ -73,10 +73,24 @@ class ImuNoiseConfig:
     accel_bias_sigma: float = param(
         0.01, "Initial accelerometer bias sigma", "m/s^2", min=1e-5, max=10.0
     )
+    # A reading at the accelerometer's full scale is clipped: the true specific force on that
+    # axis is unknown beyond it (a touchdown's impact reaches 16 g for a few ms). PX4's EKF2
+    # then takes the axis's process noise as BADACC_BIAS_PNOISE (4.9 m/s², covariance.cpp)
+    # for that interval, so that the aiding sensors correct the velocity instead of being
+    # gated against a prediction that is confidently wrong (vehicle_ekf.py).
+    accel_clip: float = param(  # the IMU's range: 16 g, the HIL_SENSOR wire's and PX4's
+        16.0 * 9.80665, "Accelerometer range: a reading at it is clipped", "m/s^2",
+        min=1.0, max=2000.0,
+    )  # fmt: skip
+    accel_clipped_noise: float = param(
+        4.9, "Accelerometer noise on a clipped axis (PX4 BADACC_BIAS_PNOISE)", "m/s^2",
+        min=0.01, max=100.0,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         for name in (
             "gyro_noise_density", "accel_noise_density", "gyro_bias_sigma", "accel_bias_sigma",
+            "accel_clip", "accel_clipped_noise",
         ):  # fmt: skip
             require_positive(getattr(self, name), name)
         for name in ("gyro_bias_random_walk", "accel_bias_random_walk"):

@@ -197,6 +197,31 @@ class VehicleEkf:
             self.q, self.R, self.p, self.v, self.b_g, self.b_a, *prev, *sample, dt, self._g,
             self.F, self.kf.P, self.Q,
         )  # fmt: skip
+        clip = self.config.imu.accel_clip
+        clipped = [max(abs(a0), abs(a1)) >= clip for a0, a1 in zip(prev[1], sample[1], strict=True)]
+        if any(clipped):
+            self._clipped_noise(clipped, dt)
+
+    def _clipped_noise(self, clipped: list[bool], dt: float) -> None:
+        """PX4 EKF2's rule for a clipped accelerometer axis (covariance.cpp): over this
+        interval the axis's specific force is known only to ±σ_c (``accel_clipped_noise``),
+        so its process noise is σ_c² Δt² on δv instead of N_a² Δt. Added to P as the
+        difference, in the body axes the accelerometer measures (R = R(q⁺)):
+
+            ΔQ_vv = R diag(d) Rᵀ,   d_i = σ_c² Δt² − N_a² Δt on a clipped axis, else 0,
+
+        with Q's own Δt weights on δp (ΔQ_vv Δt²/4) and on the δp δv cross term (ΔQ_vv Δt/2).
+        An interval without a clipped sample is not touched: flights below full scale are
+        bit for bit those of the plain filter."""
+        imu = self.config.imu
+        excess = imu.accel_clipped_noise**2 * dt * dt - imu.accel_noise_density**2 * dt
+        d = np.array([excess if c else 0.0 for c in clipped])
+        dQ = (self.R * d) @ self.R.T  # R diag(d) Rᵀ
+        P = self.kf.P
+        P[VEL, VEL] += dQ
+        P[POS, POS] += dQ * (dt * dt / 4.0)
+        P[POS, VEL] += dQ * (dt / 2.0)
+        P[VEL, POS] += dQ * (dt / 2.0)
 
     def _set_dt(self, dt: float) -> None:
         """The blocks of F and Q that depend on Δt only (rebuilt when Δt changes)."""
