@@ -82,16 +82,17 @@ def vector(value: ArrayLike, n: int, field: str, bound: float, unit: str) -> np.
         raise FieldError(field, "wrong_type", f"must be {n} real numbers, got {value!r}") from None
     if a.shape != (n,):
         raise FieldError(field, "wrong_shape", f"must have shape ({n},), got {a.shape}")
-    bad = np.flatnonzero(~np.isfinite(a))
-    if bad.size:
-        i = int(bad[0])
-        raise FieldError(f"{field}[{i}]", "not_finite", f"must be finite, got {a[i]!r}")
-    over = np.flatnonzero(np.abs(a) > bound)
-    if over.size:
-        i = int(over[0])
-        raise FieldError(
-            f"{field}[{i}]", "out_of_range", f"|value| must be ≤ {bound:g} {unit}, got {a[i]!r}"
-        )
+    # Python floats, not numpy's element-wise tests: the codecs check 3- and 4-vectors
+    # thousands of times a second, where numpy's per-call overhead is the whole cost.
+    values = a.tolist()
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise FieldError(f"{field}[{i}]", "not_finite", f"must be finite, got {a[i]!r}")
+    for i, v in enumerate(values):
+        if abs(v) > bound:
+            raise FieldError(
+                f"{field}[{i}]", "out_of_range", f"|value| must be ≤ {bound:g} {unit}, got {a[i]!r}"
+            )
     return a
 
 
@@ -128,10 +129,11 @@ def wire_vector(msg: object, names: tuple[str, ...], bound: float, unit: str) ->
     values = np.array([getattr(msg, n) for n in names], dtype=np.float64)
     bound *= _FLOAT32_MARGIN
     for n, v in zip(names, values.tolist(), strict=True):
-        field = f"{msg.get_type()}.{n}"  # type: ignore[attr-defined]
         if not math.isfinite(v):
+            field = f"{msg.get_type()}.{n}"  # type: ignore[attr-defined]
             raise FieldError(field, "not_finite", f"must be finite, got {v!r}")
         if abs(v) > bound:
+            field = f"{msg.get_type()}.{n}"  # type: ignore[attr-defined]
             raise FieldError(
                 field, "out_of_range", f"|value| must be ≤ {bound:g} {unit}, got {v!r}"
             )

@@ -235,10 +235,16 @@ class MocapPose:
 # ---------------------------------------------------------------------------------------------
 
 
+def _clip(v: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """np.clip's value for finite input (checked before), without its wrapper's overhead:
+    the codecs run thousands of times a second."""
+    return np.minimum(np.maximum(v, lo), hi)
+
+
 def _imu_reading(value: ArrayLike, field: str, full_scale: float, unit: str) -> np.ndarray:
     """A finite (3,) IMU reading saturated at ±full_scale; absurd values are rejected."""
     v = vector(value, 3, field, _IMU_GARBAGE_FACTOR * full_scale, unit)
-    return np.clip(v, -full_scale, full_scale)
+    return _clip(v, -full_scale, full_scale)
 
 
 def encode_hil_sensor(
@@ -603,8 +609,8 @@ def encode_hil_actuator_controls(
     tau = vector(joint_torques, 2, "joint_torques", math.inf, "N m")
     controls = np.zeros(_N_CONTROLS)
     if armed:
-        controls[_MOTORS] = np.clip(w / w_max, 0.0, 1.0)
-        controls[_JOINTS] = np.clip(tau / tau_max, -1.0, 1.0)
+        controls[_MOTORS] = _clip(w / w_max, 0.0, 1.0)
+        controls[_JOINTS] = _clip(tau / tau_max, -1.0, 1.0)
     mode = _MODE_CUSTOM | (_MODE_ARMED if armed else 0)
     flags = HIL_ACTUATOR_FLAG_LOCKSTEP if lockstep else 0
     return mavlink.MAVLink_hil_actuator_controls_message(t, controls.tolist(), mode, flags)
@@ -639,8 +645,8 @@ def decode_hil_actuator_controls(
             raise FieldError(field, "not_finite", f"must be finite, got {v!r}")
         if not lo - tol <= v <= 1.0 + tol:
             raise FieldError(field, "out_of_range", f"must be in [{lo:g}, 1], got {v!r}")
-    u_motor = np.clip(raw[_MOTORS], 0.0, 1.0)
-    u_joint = np.clip(raw[_JOINTS], -1.0, 1.0)
+    u_motor = _clip(raw[_MOTORS], 0.0, 1.0)
+    u_joint = _clip(raw[_JOINTS], -1.0, 1.0)
     mode, flags = int(msg.mode), int(msg.flags)
     return ActuatorControls(
         t_us=int(msg.time_usec),
