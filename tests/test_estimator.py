@@ -744,8 +744,9 @@ def test_a_clipped_accelerometer_axis_gets_px4s_bad_accel_process_noise():
     an interval below full scale is the plain filter's to the bit."""
     imu = EstimatorConfig().ekf.imu
     dt, gyro = 0.002, [0.1, -0.2, 0.3]
-    inside = [2.0, -1.0, imu.accel_clip * (1.0 - 1e-9)]  # just below full scale
-    clipped = [2.0, -1.0, imu.accel_clip]  # z at full scale
+    inside = [2.0, -1.0, imu.accel_clip * (1.0 - 1e-6)]  # just below full scale
+    # z at full scale, as the float32 wire may deliver it: rounded one step down
+    clipped = [2.0, -1.0, float(np.nextafter(np.float32(imu.accel_clip), np.float32(0.0)))]
     plain, hit = _ekf_at(), _ekf_at()
     for ekf, last in ((plain, inside), (hit, clipped)):
         ekf.predict(gyro, inside, 0.0)

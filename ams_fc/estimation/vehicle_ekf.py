@@ -62,6 +62,7 @@ __all__ = ["ATT", "BA", "BG", "DIM_X", "POS", "VEL", "VehicleEkf"]
 
 DIM_X = 15
 POS, VEL, ATT, BG, BA = (slice(i, i + 3) for i in range(0, DIM_X, 3))
+_FLOAT32_BELOW_ONE = 1.0 - 2.0**-23  # one float32 step under 1
 _RESET_VELOCITY_SIGMA = 1.0  # m/s, after a reset to the pose
 
 _I3 = np.eye(3)
@@ -197,7 +198,8 @@ class VehicleEkf:
             self.q, self.R, self.p, self.v, self.b_g, self.b_a, *prev, *sample, dt, self._g,
             self.F, self.kf.P, self.Q,
         )  # fmt: skip
-        clip = self.config.imu.accel_clip
+        # at full scale to within a float32 rounding: the value the HIL_SENSOR wire carries
+        clip = self.config.imu.accel_clip * _FLOAT32_BELOW_ONE
         clipped = [max(abs(a0), abs(a1)) >= clip for a0, a1 in zip(prev[1], sample[1], strict=True)]
         if any(clipped):
             self._clipped_noise(clipped, dt)
