@@ -73,8 +73,8 @@ def _assert_within_twice(metrics: dict, reference: dict[str, float] | None) -> N
     AMS_NETWORK_BAR=1, as a run should on a machine that keeps the wall clock's pace:
     flown or handed to an announced failsafe, within 2× of the loss-free cells. (A vehicle
     on the wall clock whose processes get no CPU for tens of ms can be lost, lossy link or
-    not: seen with the machine loaded five times over.) The ratios are printed either way
-    (pytest -s, the fault report)."""
+    not: seen with the machine loaded five times over.) The cells are printed either way,
+    the ratios with the bar (pytest -s, the fault report)."""
     print(f"RMS: { {c: metrics['rms'][c] for c in CELLS} } (outcome {metrics['outcome']})")
     assert metrics["outcome"] == "flown" or metrics["failsafe"] or metrics["lost"], metrics
     if reference is not None:  # NETWORK_BAR
