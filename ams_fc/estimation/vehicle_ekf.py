@@ -127,6 +127,8 @@ class VehicleEkf:
         self.Q = np.zeros((DIM_X, DIM_X))
         self._dt = math.nan  # Δt that F's constant blocks and Q were built for
         self._g = np.array([0.0, 0.0, -config.gravity])
+        # full scale to within a float32 rounding: the value the HIL_SENSOR wire carries
+        self._accel_clip = config.imu.accel_clip * _FLOAT32_BELOW_ONE
 
         c = config
         self._H_pose = _selection(POS, ATT)
@@ -198,11 +200,10 @@ class VehicleEkf:
             self.q, self.R, self.p, self.v, self.b_g, self.b_a, *prev, *sample, dt, self._g,
             self.F, self.kf.P, self.Q,
         )  # fmt: skip
-        # at full scale to within a float32 rounding: the value the HIL_SENSOR wire carries
-        clip = self.config.imu.accel_clip * _FLOAT32_BELOW_ONE
-        clipped = [max(abs(a0), abs(a1)) >= clip for a0, a1 in zip(prev[1], sample[1], strict=True)]
-        if any(clipped):
-            self._clipped_noise(clipped, dt)
+        clip = self._accel_clip
+        if max(map(abs, (*prev[1], *sample[1]))) >= clip:  # one test per sample in flight
+            axes = zip(prev[1], sample[1], strict=True)
+            self._clipped_noise([max(abs(a0), abs(a1)) >= clip for a0, a1 in axes], dt)
 
     def _clipped_noise(self, clipped: list[bool], dt: float) -> None:
         """PX4 EKF2's rule for a clipped accelerometer axis (covariance.cpp): over this
