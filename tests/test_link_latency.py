@@ -1,7 +1,7 @@
 """The plant link's latency (ams_fc/link_latency.py, docs/network_faults.md): the monitor
 against hand-made arrival times, and `ams-fc --realtime` with a real-time `ams-plant`
 behind a :mod:`tools.netem` relay — a delay far above the margin is announced (STATUSTEXT,
-then HEARTBEAT CRITICAL), none is not."""
+then HEARTBEAT CRITICAL); without one, the level follows what the host's load adds."""
 
 from __future__ import annotations
 
@@ -126,11 +126,19 @@ def test_a_delay_far_above_the_margin_is_announced(tmp_path: Path) -> None:
 
 
 @pytest.mark.realtime
-def test_no_delay_is_not_announced(tmp_path: Path) -> None:
-    """No relay (a relay thread starved on a loaded host adds its own delay)."""
-    stats, texts, statuses = _run(tmp_path, None, watch_s=4.0)
+def test_without_a_relay_the_latency_is_the_hosts_and_the_level_follows_it(
+    tmp_path: Path,
+) -> None:
+    """No relay: what is measured is the host's own scheduling — ≈ 0.2 ms on a quiet VM, a
+    few ms when the plant's process waits for a core, which is then rightly announced (a
+    suite run once measured a median above the 3 ms margin on a host loaded 2.5×). So not
+    "no announcement", which depends on the load, but: the origin is right (a latency far
+    below the 25 ms relay's ≥ 50 ms) and the level is the one the measured median gives."""
+    stats, texts, _ = _run(tmp_path, None, watch_s=4.0)
     latency = stats["plant"]["latency"]
     assert latency["synchronised"] and latency["samples"] > 500
-    assert latency["level"] == "OK" and latency["p50_us"] < 3000.0
-    assert "latency" not in texts, texts
-    assert mavlink.MAV_STATE_CRITICAL not in statuses
+    assert latency["p50_us"] < 40_000, latency  # the relay's case: > 40 ms
+    within = latency["p50_us"] <= latency["margin_us"]
+    assert (latency["level"] == "OK") == within, latency
+    if not within:
+        assert "> margin 3 ms" in texts, texts
