@@ -12,13 +12,16 @@ e-modification: it pulls the estimate toward the anchor θ⁰ at a rate proporti
 error, so it vanishes as the error does (unlike plain σ-modification, which biases a
 converged estimate), and in V̇ it gives −σ‖e‖ θ̃ᵀ(θ̂ − θ⁰), which bounds θ̂ whatever the
 excitation. The paper prints the term with the opposite sign, which grows the estimate.
+
+Both loops then project the stepped estimate onto a box around the nominal design
+(:func:`box_projection`): for a diagonal Γ, the standard projection operator.
 """
 
 from __future__ import annotations
 
 from numba import njit
 
-__all__ = ["e_modification_step"]
+__all__ = ["box_projection", "e_modification_step"]
 
 
 @njit(cache=True)  # a step of both loops' compiled kernels
@@ -29,3 +32,22 @@ def e_modification_step(estimate, gradient, e_norm, gamma, sigma, anchor, dt):
     ``estimate``; ``gamma`` a scalar or of that shape: a diagonal Γ).
     """
     return estimate - dt * gamma * (gradient + sigma * e_norm * (estimate - anchor))
+
+
+@njit(cache=True)
+def box_projection(estimate, lo, hi):
+    """``estimate`` projected onto the box lo ≤ θ̂ ≤ hi, elementwise, as a new array.
+
+    ``np.clip(estimate, lo, hi)``'s values (NaN stays NaN) for bounds of the estimate's
+    shape; written as a loop because numba's ``np.clip`` compiles its bound broadcasting
+    anew in every kernel that calls it (≈ 4 s of CPU of a cold compile, for five calls).
+    """
+    out = estimate.copy()
+    for i in range(out.size):
+        v = out.flat[i]
+        if v < lo.flat[i]:
+            v = lo.flat[i]
+        if v > hi.flat[i]:
+            v = hi.flat[i]
+        out.flat[i] = v
+    return out

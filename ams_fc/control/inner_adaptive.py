@@ -51,7 +51,7 @@ from numba import njit
 from ams_common import rigid_body as rb
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import VehicleParams
-from ams_fc.control.adaptive_laws import e_modification_step
+from ams_fc.control.adaptive_laws import box_projection, e_modification_step
 from ams_fc.control.regressor import N_THETA, THETA_NAMES, regressor, theta_of
 from ams_fc.params import param
 
@@ -205,7 +205,7 @@ def _law_step(alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, 
         tau = tau + d_hat
     if adapt:
         if law.estimate_disturbance:
-            d_hat = np.clip(d_hat - dt * law.Gamma_d * s, -law.d_max, law.d_max)
+            d_hat = box_projection(d_hat - dt * law.Gamma_d * s, -law.d_max, law.d_max)
         # eq. (40) with the e-modification, then projection onto the box (valid for a
         # diagonal Γ)
         theta = e_modification_step(
@@ -217,7 +217,7 @@ def _law_step(alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, 
             law.theta_nominal,
             dt,
         )
-        theta_hat = np.clip(theta, law.theta_lo, law.theta_hi)
+        theta_hat = box_projection(theta, law.theta_lo, law.theta_hi)
     return tau, s, err, theta_hat, d_hat
 
 

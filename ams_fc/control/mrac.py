@@ -52,7 +52,7 @@ from numba import njit
 from scipy.linalg import expm, solve_continuous_are, solve_continuous_lyapunov
 
 from ams_common.typed_config import require, require_positive
-from ams_fc.control.adaptive_laws import e_modification_step
+from ams_fc.control.adaptive_laws import box_projection, e_modification_step
 from ams_fc.control.input_transform import limit_force
 from ams_fc.params import param
 
@@ -320,9 +320,9 @@ def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, c, leak_to_nominal, a
         K_r = e_modification_step(K_r_hat, np.outer(r, ePG), en, c.gammas[1], c.sigmas[1], a_r, dt)
         D = e_modification_step(D_hat, ePG, en, c.gammas[2], c.sigmas[2], a_d, dt)
         # projection onto the boxes around the nominal design
-        K_x_hat = np.clip(K_x, c.K_x_lo, c.K_x_hi)
-        K_r_hat = np.clip(K_r, c.K_r_lo, c.K_r_hi)
-        D_hat = np.clip(D, c.D_lo, c.D_hi)
+        K_x_hat = box_projection(K_x, c.K_x_lo, c.K_x_hi)
+        K_r_hat = box_projection(K_r, c.K_r_lo, c.K_r_hi)
+        D_hat = box_projection(D, c.D_lo, c.D_hi)
     return u, accel_ref, e, K_x_hat, K_r_hat, D_hat, c.Ad @ X_m + c.Bd @ r + c.Bd1 @ (r_next - r)
 
 
