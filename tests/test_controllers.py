@@ -176,7 +176,8 @@ def test_the_limited_force_lifts_and_keeps_within_the_tilt_limit(u, tilt_max):
     assert f[2] == max(u[2], min_lift)
     assert np.hypot(f[0], f[1]) <= f[2] * np.tan(tilt_max) * (1 + 1e-12)
     assert np.hypot(f[0], f[1]) <= np.hypot(u[0], u[1]) * (1 + 1e-12)
-    assert np.cross(f[0:2], u[0:2]) == pytest.approx(0.0, abs=1e-9)  # same direction
+    # same direction: the horizontal parts' cross product vanishes
+    assert f[0] * u[1] - f[1] * u[0] == pytest.approx(0.0, abs=1e-9)
     if u[2] >= min_lift and np.hypot(u[0], u[1]) <= u[2] * np.tan(tilt_max):
         np.testing.assert_array_equal(f, u)
 
