@@ -211,7 +211,8 @@ def sitl(
 
 class ArmCompanion(threading.Thread):
     """A pymavlink client on its own FC link: streams a constant ``ARM_SP`` (which MAVSDK
-    and MAVProxy cannot send) and records the FC's HEARTBEATs (armed flag, custom mode).
+    and MAVProxy cannot send) and records the FC's HEARTBEATs (armed flag, custom mode) and
+    whether its SYS_STATUS reports the pre-arm checks passed (as QGroundControl's "Ready").
 
     It listens where the FC sends and answers from that socket, as a GCS does, so it never
     takes over the link of the tool under test.
@@ -226,14 +227,20 @@ class ArmCompanion(threading.Thread):
         self.period_s = 1.0 / rate_hz
         self.stop = threading.Event()
         self.heartbeats: list[tuple[float, bool, int]] = []  # (wall time, armed, custom_mode)
+        self.prearm_ok = threading.Event()
 
     def run(self) -> None:
         next_send = 0.0
+        kinds = ["HEARTBEAT", "SYS_STATUS"]
         while not self.stop.is_set():
-            msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=self.period_s)
+            msg = self.conn.recv_match(type=kinds, blocking=True, timeout=self.period_s)
             if msg is not None and msg.get_srcSystem() == 1:
-                armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.heartbeats.append((time.monotonic(), armed, int(msg.custom_mode)))
+                if msg.get_type() == "SYS_STATUS":
+                    if msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK:
+                        self.prearm_ok.set()
+                else:
+                    armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    self.heartbeats.append((time.monotonic(), armed, int(msg.custom_mode)))
             now = time.monotonic()
             if self.heartbeats and now >= next_send:  # the FC's address is known from here on
                 next_send = now + self.period_s
@@ -249,6 +256,11 @@ class ArmCompanion(threading.Thread):
                 return time.monotonic() - t0
             time.sleep(0.05)
         raise AssertionError(f"no HEARTBEAT with armed={armed} within {timeout} s")
+
+    def wait_ready_to_arm(self, timeout: float) -> None:
+        """Until SYS_STATUS says the pre-arm checks pass (AssertionError after ``timeout``)."""
+        if not self.prearm_ok.wait(timeout):
+            raise AssertionError(f"the pre-arm checks did not pass within {timeout} s")
 
     def __enter__(self) -> ArmCompanion:
         self.start()

@@ -54,7 +54,7 @@ def test_a_run_is_a_pure_function_of_seed_and_index():
      ("SIGKILL a worker", 1, "a worker process died")],
 )  # fmt: skip
 def test_interrupted_campaign_resumes_with_no_run_lost_or_repeated(tmp_path, how, code, says):
-    out, runs = tmp_path / "c", 4
+    out, runs = tmp_path / "c", 3  # two in flight when one is recorded: one left to resume
     argv = [*SHORT, "--runs", str(runs), "--workers", "2", "--out", str(out)]
     cmd = [sys.executable, "-m", "tools.campaign", *argv]
     proc = subprocess.Popen(

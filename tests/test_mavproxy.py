@@ -76,10 +76,7 @@ def test_mavproxy_shows_mode_arms_and_disarms(tmp_path: Path) -> None:
             console = Console(proc)
             console.wait_for("POSCTL")  # PX4's mode name, from the custom mode
             companion.wait_armed(False, TIMEOUT_S)
-            deadline = time.monotonic() + BOOT_TIMEOUT_S  # the FC writes its stats once booted
-            while not sim.stats.exists() and time.monotonic() < deadline:
-                time.sleep(0.1)
-            time.sleep(2.0)  # the estimator aligns on the first poses (pre-arm check)
+            companion.wait_ready_to_arm(BOOT_TIMEOUT_S)  # booted, the estimate aligned
             z_ground = sim.truth_position_nwu()[2]
             console.send("arm throttle")
             armed_after_s = companion.wait_armed(True, TIMEOUT_S)
