@@ -41,12 +41,19 @@ _MB, _IXX, _IYY, _IZZ, _M1, _M2, _L1, _L2, _I1, _I2, _IAX, _R0X, _R0Y, _R0Z, _G 
 
 
 def pack(params: VehicleParams) -> np.ndarray:
-    """The kernels' parameter vector (float64, shape (N_PARAMS,)) for ``params``."""
+    """The kernels' parameter vector (float64, shape (N_PARAMS,)) for ``params``, read-only.
+
+    Read-only because it is a constant (the public dynamics API shares one per vehicle),
+    and always so: numba compiles a kernel anew for a writable array, and every kernel
+    that takes it — the whole rigid-body tree — would compile twice.
+    """
     p = params
-    return np.array(
+    packed = np.array(
         [p.m_b, *p.I_b, p.m1, p.m2, p.L1, p.L2, p.I1, p.I2, p.I_axial, *p.arm_base, p.g],
         dtype=np.float64,
     )
+    packed.setflags(write=False)
+    return packed
 
 
 @njit(cache=True)

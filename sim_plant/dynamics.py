@@ -42,9 +42,7 @@ _DEFAULT = VehicleParams()
 
 @lru_cache(maxsize=64)
 def _packed(params: VehicleParams) -> np.ndarray:
-    packed = rb.pack(params)
-    packed.setflags(write=False)
-    return packed
+    return rb.pack(params)  # read-only: shared by every call
 
 
 def _constants(params: VehicleParams | None) -> np.ndarray:

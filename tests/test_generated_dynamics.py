@@ -91,7 +91,7 @@ def test_forward_dynamics_may_write_over_tau():
 
 
 def test_indefinite_mass_matrix_raises():
-    c = rb.pack(VehicleParams())
+    c = rb.pack(VehicleParams()).copy()  # pack() is read-only: a constant
     c[list(rb.PARAM_FIELDS).index("m_b")] = -10.0  # total mass < 0
     q, qd, tau = next(random_states(14, 1))
     with pytest.raises(ValueError, match="positive definite"):
