@@ -269,7 +269,7 @@ class Commander:
         if not self.config.arm_enabled:  # even forced: the configuration says never
             return _denied("Arming denied: arming is disabled in this vehicle's configuration")
         if not force:
-            problems = self._preflight_problems()
+            problems = self.preflight_problems()
             if problems:  # the issue's contract: DENIED (PX4 answers TEMPORARILY_REJECTED)
                 return _denied(f"Arming denied: {'; '.join(problems)}")
         self.armed = True
@@ -427,10 +427,11 @@ class Commander:
         self._land_z = None
         self._takeoff_z = None  # a takeoff sets its own target after entering
 
-    def _preflight_problems(self) -> list[str]:
+    def preflight_problems(self) -> list[str]:
         """PX4's pre-arm checks: an estimate that has converged on fresh sensor data (its
         health flags name the stale sensor or the unconverged state), and the firmware's
-        own checks (parameters)."""
+        own checks (parameters). Empty: an arm request passes them (SYS_STATUS says so
+        with its PREARM_CHECK health bit, as PX4's does)."""
         state = self._last_state
         problems = list(self._preflight())
         if state is None:

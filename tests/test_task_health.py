@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from ams_common.vehicle import VehicleParams
 from ams_fc.commander import FlightMode
@@ -21,6 +22,7 @@ from ams_fc.control.descend import DESCENT_SPEED_GAIN, descent_setpoint
 from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.failsafe import TASK_ACTIONS, TaskHealthMonitor
 from ams_fc.firmware import Firmware
+from ams_fc.gcs import PX4_SITL_HOME, GroundProtocol
 from ams_fc.mavlink_fc import parse_args
 from ams_fc.scheduler import Scheduler
 from ams_fc.topics import (
@@ -202,3 +204,26 @@ def test_the_cli_hook_parses_name_at_seconds():
     for bad in ("inner", "inner@-1", "@3", "inner@x"):
         with pytest.raises(SystemExit):
             parse_args(["--task-fault", bad])
+
+
+def test_sys_status_prearm_health_is_the_arming_checks_not_only_the_estimate() -> None:
+    """PX4 sets SYS_STATUS's PREARM_CHECK health when an arm request would pass its checks
+    (a ground station shows "Ready to fly" from it); AHRS stays the estimate's health."""
+    fw = Firmware(VehicleParams(), external_state=True)
+    fw.reset(0)
+    telemetry = GroundProtocol(fw, [], PX4_SITL_HOME).telemetry
+    sys_status = telemetry.streams[mavlink.MAVLINK_MSG_ID_SYS_STATUS]
+    ahrs, prearm = mavlink.MAV_SYS_STATUS_AHRS, mavlink.MAV_SYS_STATUS_PREARM_CHECK
+
+    def health(t_us: int) -> int:
+        return telemetry.build(sys_status, t_us).onboard_control_sensors_health
+
+    t = 0
+    for k in range(101):
+        t = 2000 * k
+        fw.push(dataclasses.replace(_state(), t_us=t))  # a healthy hover estimate
+        fw.advance_to(t)
+    assert health(t) & ahrs and health(t) & prearm
+    fw.params.set("NAC_K_D_3", 0.1)  # set, applied only when the FC rebuilds the firmware
+    assert fw.commander.preflight_problems()
+    assert health(t) & ahrs and not health(t) & prearm

@@ -281,7 +281,9 @@ class Telemetry:
             if fresh and f"rejecting:{name}" not in flags:
                 health |= bits
         if state is not None and state.healthy:
-            health |= mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            health |= mavlink.MAV_SYS_STATUS_AHRS
+        if not self.ctx.fw.commander.preflight_problems():  # what arming checks (PX4)
+            health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         received = sum(lk.endpoint.stats.messages_received for lk in self.ctx.links)
         lost = sum(lk.endpoint.stats.lost_messages for lk in self.ctx.links)
         errors = sum(lk.endpoint.stats.receive_errors for lk in self.ctx.links)
