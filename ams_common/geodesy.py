@@ -26,10 +26,31 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EARTH_RADIUS_M", "geodetic_to_local", "local_to_geodetic", "reproject"]
+__all__ = [
+    "EARTH_RADIUS_M",
+    "PX4_SITL_HOME",
+    "Home",
+    "geodetic_to_local",
+    "local_to_geodetic",
+    "reproject",
+]
+
+
+@dataclass(frozen=True)
+class Home:
+    """The geodetic point of the local frame's origin (HOME_POSITION, GLOBAL_POSITION_INT)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # m AMSL
+
+
+#: PX4 SITL's default home (Zürich Irchel park), also the plant's world origin.
+PX4_SITL_HOME = Home(47.397742, 8.545594, 488.0)
 
 #: Mean Earth radius of PX4's projection (``CONSTANTS_RADIUS_OF_EARTH``), m.
 EARTH_RADIUS_M = 6_371_000.0

@@ -276,6 +276,14 @@ def main(argv: list[str] | None = None) -> int:
     """The ``ams-fc`` console script: the beacon first, then the firmware process."""
     args = sys.argv[1:] if argv is None else argv
     beacon = None if {"-h", "--help"} & set(args) else start_beacon(args)
+    from ams_fc.mavlink_fc.options import parse_args  # light: argparse, the link specs
+
+    try:  # --help and bad options answer at once, not after seconds of imports
+        parse_args(args)
+    except SystemExit:
+        if beacon is not None:
+            beacon.stop()
+        raise
     if beacon is not None:
         beacon.phase = "loading the firmware"
     from ams_fc import mavlink_fc  # the heavy imports: numpy, scipy, numba, the kernels

@@ -12,10 +12,10 @@ import math
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ams_common.geodesy import PX4_SITL_HOME, Home  # the FC's options need it light
 from ams_fc.boot import COMPONENT_ID, SYSTEM_ID  # the identity, from the first heartbeat on
 from ams_fc.firmware import Firmware
 from ams_fc.gcs.counters import CounterSources, Rejections
@@ -40,19 +40,6 @@ Message = mavlink.MAVLink_message
 
 _WARN_INTERVAL_S = 1.0  # at most one STATUSTEXT per rejection kind per second (wall clock)
 _STATUSTEXT_LEN = 50
-
-
-@dataclass(frozen=True)
-class Home:
-    """The geodetic point of the local frame's origin (HOME_POSITION, GLOBAL_POSITION_INT)."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float  # m AMSL
-
-
-#: PX4 SITL's default home (Zürich Irchel park), also the plant's world origin.
-PX4_SITL_HOME = Home(47.397742, 8.545594, 488.0)
 
 
 class GroundLink:

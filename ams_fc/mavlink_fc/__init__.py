@@ -35,11 +35,38 @@ and with ``--tlog-plant`` the plant link too; it is flushed at least every 0.5 s
 ULog flight log (``--ulog``, docs/ulog.md) is flushed as often.
 """
 
-from ams_fc.mavlink_fc.cli import main
-from ams_fc.mavlink_fc.options import DEFAULT_RX_RATE, GroundSpec, Options, parse_args
-from ams_fc.mavlink_fc.plant_input import PlantInput
-from ams_fc.mavlink_fc.process import FcProcess
-from ams_fc.mavlink_fc.setup import build_firmware, load_vehicle
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ams_fc.mavlink_fc.cli import main
+    from ams_fc.mavlink_fc.options import DEFAULT_RX_RATE, GroundSpec, Options, parse_args
+    from ams_fc.mavlink_fc.plant_input import PlantInput
+    from ams_fc.mavlink_fc.process import FcProcess
+    from ams_fc.mavlink_fc.setup import build_firmware, load_vehicle
+
+#: name → submodule. Loaded on first use (PEP 562), so that importing the light
+#: ``ams_fc.mavlink_fc.options`` (the boot parses with it) does not load the firmware.
+_EXPORTS = {
+    "DEFAULT_RX_RATE": "options",
+    "FcProcess": "process",
+    "GroundSpec": "options",
+    "Options": "options",
+    "PlantInput": "plant_input",
+    "build_firmware": "setup",
+    "load_vehicle": "setup",
+    "main": "cli",
+    "parse_args": "options",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+
 
 __all__ = [
     "DEFAULT_RX_RATE",

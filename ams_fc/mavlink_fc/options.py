@@ -1,4 +1,8 @@
-"""`ams-fc`'s command line: the options, parsed and checked (bad input: one line, exit 2)."""
+"""`ams-fc`'s command line: the options, parsed and checked (bad input: one line, exit 2).
+
+Light on purpose (argparse, the link specs, the home point): :mod:`ams_fc.boot` parses with
+it before the heavy imports, so ``ams-fc --help`` and a bad option answer at once.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ams_common.cli import CliParser
-from ams_fc.gcs import (
-    PX4_SITL_HOME,
-    Home,
-)
+from ams_common.geodesy import PX4_SITL_HOME, Home
 from ams_fc.links import DEFAULT_GROUND, GroundSpec, add_link_arguments, link_options
 
 __all__ = ["DEFAULT_RX_RATE", "GroundSpec", "Options", "parse_args"]
