@@ -104,3 +104,19 @@ def test_every_program_reads_its_command_line_with_the_project_parser() -> None:
         and node.func.attr == "ArgumentParser"
     ]
     assert bare == []
+
+
+def test_what_ams_fc_parses_its_options_with_loads_nothing_heavy() -> None:
+    """`ams-fc --help` and a bad option answer before the firmware loads (ams_fc/boot.py):
+    the boot module and the options module load neither numba, scipy, filterpy nor the
+    firmware, in a fresh interpreter."""
+    heavy = ("numba", "scipy", "filterpy", "ams_fc.firmware", "ams_fc.mavlink_fc.process")
+    code = (
+        "import sys, json; import ams_fc.boot, ams_fc.mavlink_fc.options; "
+        f"print(json.dumps([m for m in {heavy!r} if m in sys.modules]))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == []
