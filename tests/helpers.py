@@ -132,9 +132,14 @@ class Sitl:
             stats = self.read_stats()
         return stats
 
-    def truth_position_nwu(self) -> np.ndarray:
-        """The plant's latest logged body position, world NWU (the log is valid mid-run)."""
-        log = np.load(self.truth)
+    def truth_position_nwu(self, timeout: float = 60.0) -> np.ndarray:
+        """The plant's latest logged body position, world NWU. The log is valid mid-run but
+        written in chunks (a second of steps or 0.5 s of wall time): right after the start
+        it may have no row yet, so this waits (up to ``timeout`` wall seconds) for one."""
+        deadline = time.monotonic() + timeout
+        while len(log := np.load(self.truth)) == 0:
+            assert time.monotonic() < deadline, f"no row in {self.truth} within {timeout} s"
+            time.sleep(0.1)
         return np.array(log["q"][-1, :3])
 
 
