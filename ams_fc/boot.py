@@ -5,7 +5,9 @@ PX4 SITL is visible at once: its HEARTBEAT stream does not wait for anything
 until the commander is ready. ``ams-fc`` first needs seconds to import numpy, scipy,
 filterpy and numba and to load its compiled kernels (on the first start after an install:
 to compile them, minutes on a slow machine), then warms up (:mod:`ams_fc.warmup`). So the
-console script starts here, in a module that imports only the UDP layer and pymavlink:
+console script starts here, in a module that imports only the UDP layer, pymavlink and the
+command line's parser (:mod:`ams_fc.mavlink_fc.options`; ``--help`` and bad options answer
+before anything is bound or loaded):
 
 * :class:`BootResponder` (no I/O) says what the ground hears meanwhile: HEARTBEAT with
   PX4's identity, POSCTL (the commander's initial mode) and MAV_STATE_UNINIT; every
@@ -24,7 +26,6 @@ hears unsigned boot heartbeats and its commands are refused like any other).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import select
 import socket
@@ -37,7 +38,8 @@ from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_fc.links import GroundSpec, add_link_arguments, link_options
+from ams_fc.links import GroundSpec
+from ams_fc.mavlink_fc.options import Options, parse_args  # light: no firmware loaded
 from mavlink_bridge.transport import UdpEndpoint
 
 __all__ = [
@@ -250,40 +252,19 @@ class BootBeacon:
 _SCRATCH = bytearray(_DRAIN_BYTES)
 
 
-class _QuietParser(argparse.ArgumentParser):
-    """Raises instead of printing: the full parser reports bad options, once."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise ValueError(message)
-
-
-def start_beacon(argv: Sequence[str]) -> BootBeacon | None:
-    """A beacon on the ports ``argv`` names; None if they do not parse or cannot be bound
-    (the full parser and the process then report it, as without a beacon)."""
-    parser = _QuietParser(add_help=False)
-    add_link_arguments(parser)
-    try:
-        known, _ = parser.parse_known_args(argv)
-    except ValueError:
-        return None
-    bind, plant_port, ground = link_options(known)
+def start_beacon(options: Options) -> BootBeacon | None:
+    """A beacon on the ports ``options`` name; None if they cannot be bound (the process
+    then reports it, as without a beacon)."""
     with contextlib.suppress(OSError):
-        return BootBeacon(bind, plant_port, ground)
+        return BootBeacon(options.bind, options.plant_port, options.ground)
     return None
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``ams-fc`` console script: the beacon first, then the firmware process."""
+    """The ``ams-fc`` console script: the options (``--help`` and bad input answer here, at
+    once, exit 0 or 2 before any port is bound), the beacon, then the firmware process."""
     args = sys.argv[1:] if argv is None else argv
-    beacon = None if {"-h", "--help"} & set(args) else start_beacon(args)
-    from ams_fc.mavlink_fc.options import parse_args  # light: argparse, the link specs
-
-    try:  # --help and bad options answer at once, not after seconds of imports
-        parse_args(args)
-    except SystemExit:
-        if beacon is not None:
-            beacon.stop()
-        raise
+    beacon = start_beacon(parse_args(args))
     if beacon is not None:
         beacon.phase = "loading the firmware"
     from ams_fc import mavlink_fc  # the heavy imports: numpy, scipy, numba, the kernels
