@@ -53,6 +53,7 @@ LANES = {
     "test_closed_loop.py": "sitl",
     "test_config.py": "unit",
     "test_controllers.py": "unit",
+    "test_delay_tolerance.py": "sitl",
     "test_docs.py": "unit",
     "test_dynamics.py": "unit",
     "test_estimator.py": "unit",

@@ -28,6 +28,7 @@ import dataclasses
 import json
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -81,14 +82,24 @@ def run_inproc(
     progress: bool = False,
     observer: Callable[[Firmware, Plant], None] | None = None,
     log: ErrorLog | None = None,
+    command_delay_steps: int = 0,
 ) -> tuple[dict, ErrorLog]:
     """Fly one run in process; returns (metrics.json content, the error log).
+
+    ``command_delay_steps`` (n ≥ 0): the plant is stepped with the firmware's command of
+    n physics steps before — a FIFO, the loop delay a HIL wire adds (the first command is
+    held for the first n steps). ``tools.delay_tolerance`` measures how much of
+    it the loops fly through (docs/network_faults.md).
 
     ``observer(firmware, plant)`` is called after every step (tests and tools watching the
     adaptive estimates or the state over a run; it must not change either). ``log``
     (default: a new :class:`ErrorLog` of the true vehicle) receives every step's sample;
     the memory benchmark passes one that also samples the process's RSS.
     """
+    if isinstance(command_delay_steps, bool) or not (
+        isinstance(command_delay_steps, int) and command_delay_steps >= 0
+    ):
+        raise ValueError(f"command_delay_steps: a whole number ≥ 0, got {command_delay_steps!r}")
     scenario = load_scenario(spec.scenario)
     config = plant_config(scenario, spec)
     truth = config.vehicle
@@ -132,6 +143,7 @@ def run_inproc(
     failsafe_at: float | None = None  # s
     lost: str | None = None  # why the simulated vehicle was lost, if it was
     compile_s = warm_kernels(nominal, firmware.params.config, config)  # not timed
+    wire: deque[RotorCommand | WrenchCommand] = deque()  # commands in transit (the delay)
     wall = time.perf_counter()
     # The run starts in flight: the offboard stream is already flowing (one setpoint a
     # period before t = 0), the vehicle armed and in offboard as a ground script leaves it.
@@ -158,6 +170,11 @@ def run_inproc(
         if scenario.payload_mass and t_us == round(scenario.payload_time * 1e6):
             plant.set_vehicle(truth.with_payload(scenario.payload_mass))
         command = _command(firmware, paper)
+        if command_delay_steps:
+            if not wire:  # the wire starts full of the first command
+                wire.extend([command] * command_delay_steps)
+            wire.append(command)
+            command = wire.popleft()
         try:
             samples = plant.step(command)
         except FloatingPointError as err:  # the vehicle diverged or tumbled: an outcome
