@@ -723,6 +723,36 @@ def test_the_arm_filter_steady_state_is_the_full_filter(monkeypatch: pytest.Monk
     assert f.reinitializations == reference.reinitializations >= 1
 
 
+def test_a_restart_waits_for_a_newer_reading_when_the_last_two_share_a_time() -> None:
+    """The arm filter restarts from two readings after N rejections in a row; when the
+    N-th comes twice at the same time (a link that repeats or reorders; seen in real time
+    with 2 ms of reordering jitter, where the 0-s difference made the rates infinite and
+    the inner loop fail), the restart waits for the next newer reading and differentiates
+    that one against it."""
+    from ams_fc.estimation.arm import ArmEstimator
+
+    f = ArmEstimator(ArmConfig(), Gate(GateConfig().probability))
+    z0 = np.array([0.3, -0.5])
+    t = 0
+    for _ in range(50):  # converged on a still arm
+        t += 4_000
+        f.update(t, z0)
+    jump = z0 + 0.5  # far outside the gate: rejected until the restart
+    n = ArmConfig().reinit_after_rejections
+    for _ in range(n - 1):
+        t += 4_000
+        accepted, _ = f.update(t, jump)
+        assert not accepted
+    assert f.reinitializations == 0
+    f.update(t, jump)  # the N-th rejection, at the time of the one before
+    assert f.reinitializations == 0 and np.all(np.isfinite(f.kf.x)) and np.all(np.isfinite(f.kf.P))
+    t += 4_000
+    f.update(t, jump)
+    assert f.reinitializations == 1
+    np.testing.assert_allclose(f.kf.x, [*jump, 0.0, 0.0], atol=1e-12)  # still at the jump
+    assert np.all(np.isfinite(f.kf.P))
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     periods=st.lists(st.sampled_from([2_000, 4_000, 4_000, 4_000]), min_size=300, max_size=600),

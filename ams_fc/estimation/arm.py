@@ -115,7 +115,13 @@ class ArmEstimator:
             self._track_convergence(accepted and predicted)
         self._rejections = 0 if accepted else self._rejections + 1
         previous, self._previous = self._previous, (t_us, angles)
-        if self._rejections >= self.config.reinit_after_rejections and previous is not None:
+        # The restart differentiates two readings: a second one at the same time (a link
+        # that reorders or repeats) waits for the next newer reading, which then has this one.
+        if (
+            self._rejections >= self.config.reinit_after_rejections
+            and previous is not None
+            and previous[0] < t_us
+        ):
             self._reinitialize(angles, *previous, t_us)
         return accepted, nis
 
