@@ -11,18 +11,22 @@ from tools.run_spec import RunSpec
 from tools.sitl import run_inproc
 
 
-def test_a_delayed_flight_is_flown_and_compared_with_the_undelayed_one(tmp_path, capsys):
+def test_the_defaults_fly_5_ms_of_loop_delay_within_twice_the_undelayed_cells(tmp_path, capsys):
+    """Issue 15's HIL wire — 10 % loss with up to 2 ms of jitter each way, on top of a
+    real-time link's own 1–2 ms — is 4–6 ms of loop delay: the default gains fly 5 ms
+    within 2× of the undelayed flight on every cell (scenario I, scored from 5 s). The
+    gains before this bar diverged at 4 ms (docs/network_faults.md)."""
     out = tmp_path / "rows.json"
-    # scenario I scores from 5 s: 0.5 s of it, with and without 3 ms on the wire
-    assert main(["--delays-ms", "0,3", "--duration", "5.5", "--json", str(out)]) == 0
+    assert main(["--delays-ms", "0,5", "--duration", "6.5", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert [r["delay_ms"] for r in rows] == [0.0, 3.0]
+    assert [r["delay_ms"] for r in rows] == [0.0, 5.0]
     assert all(r["outcome"] == "flown" and set(r["rms"]) == set(CELLS) for r in rows)
     assert rows[0]["worst_ratio"] == 1.0
     assert rows[1]["rms"] != rows[0]["rms"]  # the FIFO is in the loop: another flight
     assert rows[1]["worst_ratio"] == max(rows[1]["rms"][c] / rows[0]["rms"][c] for c in CELLS)
+    assert rows[1]["worst_ratio"] <= 2.0, rows[1]
     table = capsys.readouterr().out
-    assert "| 3 ms | flown |" in table and "worst ratio" in table
+    assert "| 5 ms | flown |" in table and "worst ratio" in table
 
 
 @pytest.mark.parametrize(

@@ -249,14 +249,14 @@ def test_a_short_firmware_flight_flies_and_meets_its_goals(scenario, duration):
 def test_the_default_inner_gains_meet_the_margin_rule_only_with_the_lag_compensated():
     """Phase margin ≥ 30° and gain margin ≥ 8 dB with 3 ms of loop delay on every body axis
     (tools/loop_margins.py); on the bare 20 ms motor the same gains would not be stable
-    enough (roll: about 5° of phase margin), which is what the lead is for."""
+    enough (roll: about 17° of phase margin), which is what the lead is for."""
     from ams_fc.firmware import FirmwareConfig
     from tools.loop_margins import RULE_DELAY_S, default_margins
 
     compensated = default_margins(VehicleParams(), FirmwareConfig(), RULE_DELAY_S)
     assert all(m.meets_rule() for m in compensated.values()), compensated
     bare = default_margins(VehicleParams(), FirmwareConfig(), RULE_DELAY_S, compensated=False)
-    assert bare["roll"].phase_deg < 10.0 and not bare["roll"].meets_rule()
+    assert bare["roll"].phase_deg < 20.0 and not bare["roll"].meets_rule()
 
 
 @pytest.mark.unit

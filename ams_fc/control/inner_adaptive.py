@@ -31,7 +31,8 @@ parameters the 5-DOF dynamics are truly linear in, errata 8). Beyond the paper:
   disturbance torque and what the model leaves out act through the same channel. This is
   the inner-loop counterpart of the outer loop's D̂.
 - ``coupling_feedforward``: the body's desired translational acceleration enters Y'
-  (the arm's reaction to the body's own motion, M_αp p̈, is linear in θ as well).
+  (the arm's reaction to the body's own motion, M_αp p̈, is linear in θ as well); on by
+  the `paper` fidelity's profile, off on the rotors (their delay margin, the field below).
 - e-modification (σ‖s‖(θ̂ − θ_nominal), as in the outer loop) and projection: θ̂ is kept in
   a box around the nominal values (and d̂ within ±d_max), the standard projection operator
   for a diagonal Γ, so estimates stay physical and bounded whatever the excitation.
@@ -69,12 +70,16 @@ class InnerLoopConfig:
     # Defaults for real rotors (docs/firmware.md, "The adaptive stack on the actuators it
     # drives"): with the motor lag compensated (ams_fc.control.motor_lag) the body axes meet
     # the margin rule of tools/loop_margins.py — phase margin ≥ 30°, gain margin ≥ 8 dB
-    # with 3 ms of loop delay: crossovers of 110 (roll, pitch) and 74 rad/s (yaw) — and the
-    # slowly varying disturbance torque is left to d̂, an integral on s (Gamma_d). Without
-    # actuator dynamics (the `paper` fidelity) other gains apply: tools/params/paper.toml.
-    # The joints are damped through the arm's inertia (joint_bandwidth, module doc).
+    # with 3 ms of loop delay: crossovers of 78 (roll), 74 (pitch, yaw) rad/s — and the
+    # whole stack flies 5 ms of added loop delay within 2× (tools/delay_tolerance.py): a HIL
+    # wire's 2 ms of jitter each way on top of a real-time link's own 1–2 ms. Roll and pitch
+    # at K_D 1.8, Λ 30 (crossover 110 rad/s) met the rule but diverged at 4 ms
+    # (docs/network_faults.md). The slowly varying disturbance torque is left to d̂, an
+    # integral on s (Gamma_d). Without actuator dynamics (the `paper` fidelity) other gains
+    # apply: tools/params/paper.toml. The joints are damped through the arm's inertia
+    # (joint_bandwidth, module doc).
     Lambda: Vec5 = param(  # 1/s, Λ_s (eq. (36))
-        (30.0, 30.0, 15.0, 25.0, 25.0), "Sliding-surface gain Lambda_s (eq. (36))", "1/s",
+        (20.0, 20.0, 15.0, 25.0, 30.0), "Sliding-surface gain Lambda_s (eq. (36))", "1/s",
         min=0.1, max=200.0, labels=_AXES,
     )  # fmt: skip
     # the limit of sat(Λ α̃): PX4's MC_ROLLRATE_MAX … MC_YAWRATE_MAX (the baseline's values),
@@ -84,13 +89,14 @@ class InnerLoopConfig:
         "rad/s", min=0.1, max=50.0, labels=_AXES,
     )  # fmt: skip
     K_D: Vec5 = param(  # N m s, K_D (eq. (39))
-        (1.8, 1.8, 1.1, 0.1, 0.03), "Damping gain K_D (eq. (39))", "N m s",
+        (1.2, 1.2, 1.1, 0.1, 0.03), "Damping gain K_D (eq. (39))", "N m s",
         min=1e-4, max=50.0, labels=_AXES,
     )  # fmt: skip
     # ω_ζ: > 0 replaces K_D's joint entries by ω_ζ M̂_ζζ(ζ) (see the module doc); 0 keeps the
-    # paper's diagonal K_D for the joints
+    # paper's diagonal K_D for the joints. 50 rather than 60: with the body's loops the arm's
+    # mode at 60 rad/s took part in the divergence at 6 ms of delay.
     joint_bandwidth: float = param(
-        60.0,
+        50.0,
         "Joint damping bandwidth (K_D joint block = bandwidth x arm inertia; 0: diagonal)",
         "rad/s",
         min=0.0,
@@ -112,17 +118,24 @@ class InnerLoopConfig:
     )
     estimate_disturbance: bool = param(True, "Estimate the disturbance torques d_hat")
     # The joints' rates: a 0.2 kg payload taken by the gripper is a step of gravity torque
-    # that d̂ is the fastest to answer (pickup's ζ₁ RMS in the second after it: 1.27° at
-    # 0.5, 0.71° at 1.5); joint 2 at 2.0 rang (ζ₂ 1.2°), so 1.0 keeps it at half that.
+    # that d̂ is the fastest to answer, but d̂̇ = −Γ_d s is an integral on s and acts as a
+    # stiffness Γ_d / M̂: for the elbow at 1.0 (M₇₇ = 7.5e-4 kg m²) 1300 s⁻², as stiff as
+    # the joint loop's own ω_ζ Λ_ζ, and the arm diverged with 6 ms of loop delay. The elbow
+    # at 0.5 (its Λ 30 instead of 25 answers the payload instead) and the shoulder at 1.0
+    # (its M₆₆ is 7.6× the elbow's: 180 s⁻²) fly 5 ms within 2× and keep pickup's ζ in its
+    # goal; docs/network_faults.md has the search.
     Gamma_d: Vec5 = param(  # adaptation rate of d̂
-        (10.0, 10.0, 1.0, 1.5, 1.0), "Disturbance adaptation rate Gamma_d", min=0.0,
+        (10.0, 10.0, 1.0, 1.0, 0.5), "Disturbance adaptation rate Gamma_d", min=0.0,
         max=1e4, labels=_AXES,
     )  # fmt: skip
     disturbance_max: Vec5 = param(  # N m, |d̂| ≤ d_max
         (5.0, 5.0, 5.0, 2.0, 2.0), "Disturbance estimate bound |d_hat|", "N m", min=0.01,
         max=100.0, labels=_AXES,
     )  # fmt: skip
-    coupling_feedforward: bool = param(True, "Feed forward the arm-body coupling torques")
+    # Off on the rotors: with 6 ms of loop delay the body's desired acceleration in Y'
+    # coupled the body's and the arm's loops into divergence, and the five-seed sweep meets
+    # the same goals without it. The `paper` fidelity keeps it (tools/params/paper.toml).
+    coupling_feedforward: bool = param(False, "Feed forward the arm-body coupling torques")
     # e-modification of eq. (40), toward the nominal θ (as in the outer loop, errata 6):
     # without it noise and unmodelled torques make θ̂ wander to the walls of its box.
     sigma: float = param(0.5, "e-modification of the inertia estimates sigma", min=0.0, max=100.0)

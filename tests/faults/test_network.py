@@ -4,13 +4,13 @@ scored against the same run without the relay (docs/network_faults.md has the fi
 
 Real-time runs are compared with a loss-free real-time run of this module (the fixture),
 cell by cell (X, Z, φ, θ): within 2× is the bar. What the plant link tolerates is bounded
-by the controller, not by the link code: the inner loop has a delay margin between 3 and
-4 ms (in process, a 4 ms actuator delay alone makes the arm diverge), so jitter on the link
-the attitude and arm loops close over cannot be flown beyond ≈ 1 ms (2 ms fails).
-The plant link's requirement (issue 15, point 4) is 10 % loss with up to 2 ms of jitter
-within 2×; 50 ms of jitter on it is no requirement any more (its measured figures stay in
-docs/network_faults.md). The plant-link test has the 10 % loss without jitter (1.0× of the
-loss-free RMS).
+by the controller, not by the link code: the loops close over it, and every millisecond it
+adds is loop delay. The plant link's requirement (issue 15, point 4) is 10 % loss with up
+to 2 ms of jitter within 2× — a HIL wire keeps order, so the jitter here does too — which
+the default gains fly since they were tuned for 5 ms of added delay
+(`tests/test_delay_tolerance.py`; the gains before diverged at 4 ms and in every such
+flight). 50 ms of jitter on that link is no requirement (its figures stay in
+docs/network_faults.md).
 """
 
 from __future__ import annotations
@@ -108,16 +108,18 @@ def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> Non
 
 @pytest.mark.realtime
 @fault(
-    "plant link, real time: 10 % loss both ways (no jitter: the loop has no delay margin)",
+    "plant link, real time: 10 % loss and 2 ms of jitter (in order) both ways",
     "recovered",
     "scenario I ends flown or in an announced failsafe, never silently lost; X/Z/φ/θ RMS "
     "within 2× of the loss-free real-time run with AMS_NETWORK_BAR=1 (the fault report)",
-    "10 % of sensor samples and of actuator commands (the plant holds the last command)",
+    "10 % of sensor samples and of actuator commands (the plant holds the last command); "
+    "the rest up to 2 ms late",
 )
-def test_real_time_plant_link_loss_flies_within_twice(
+def test_real_time_plant_link_loss_and_jitter_flies_within_twice(
     tmp_path: Path, loss_free: dict | None
 ) -> None:
-    metrics = _better_of_two(tmp_path, NetemSpec(plant=LinkFault(loss=0.1)), loss_free)
+    netem = NetemSpec(plant=LinkFault(loss=0.1, jitter_ms=2.0))  # in order: a wire's
+    metrics = _better_of_two(tmp_path, netem, loss_free)
     _assert_within_twice(metrics, loss_free)
     for direction in ("forward", "back"):
         _assert_loss_injected(metrics["netem"]["plant"], direction)
