@@ -87,11 +87,12 @@ class FailsafeConfig:
         0.3, "Divergence persistence before the failsafe", "s", min=0.01, max=10.0
     )
     div_action: Literal["land", "terminate"] = param("land", "Divergence action")
-    # The attitude and arm loops' delay margin: 3 ms of added loop delay flies, 4 ms
-    # diverges (docs/network_faults.md). Above it (the median of the last second) the FC
-    # warns, and reports CRITICAL if it lasts (ams_fc/link_latency.py).
+    # The attitude and arm loops' delay margin: 5 ms of added loop delay flies within 2×,
+    # 6 ms about at it (tools/delay_tolerance.py, docs/network_faults.md). Above it (the
+    # median of the last second) the FC warns, and reports CRITICAL if it lasts
+    # (ams_fc/link_latency.py).
     link_latency_max: float = param(
-        0.003, "Plant link latency that exceeds the loops' delay margin", "s",
+        0.005, "Plant link latency that exceeds the loops' delay margin", "s",
         min=0.0005, max=1.0,
     )  # fmt: skip
     task_timeout: float = param(  # a control task may keep raising [FS_TASK_TO]

@@ -118,9 +118,9 @@ def _run(tmp_path: Path, fault: LinkFault | None, watch_s: float) -> tuple[dict,
 def test_a_delay_far_above_the_margin_is_announced(tmp_path: Path) -> None:
     stats, texts, statuses = _run(tmp_path, LinkFault(delay_ms=25.0), watch_s=6.0)
     latency = stats["plant"]["latency"]
-    assert latency["synchronised"] and latency["margin_us"] == 3000.0
+    assert latency["synchronised"] and latency["margin_us"] == 5000.0
     assert latency["p50_us"] > 40_000  # 2 × 25 ms, what the loop sees (a loose bound)
-    assert "Plant link latency" in texts and "> margin 3 ms" in texts, texts
+    assert "Plant link latency" in texts and "> margin 5 ms" in texts, texts
     assert "loops at risk" in texts, texts
     assert latency["level"] == "CRITICAL" and mavlink.MAV_STATE_CRITICAL in statuses
 
@@ -131,7 +131,7 @@ def test_without_a_relay_the_latency_is_the_hosts_and_the_level_follows_it(
 ) -> None:
     """No relay: what is measured is the host's own scheduling — ≈ 0.2 ms on a quiet VM, a
     few ms when the plant's process waits for a core, which is then rightly announced (a
-    suite run once measured a median above the 3 ms margin on a host loaded 2.5×). So not
+    suite run once measured a median above the then 3 ms margin on a host loaded 2.5×). So not
     "no announcement", which depends on the load, but: the origin is right (a latency far
     below the 25 ms relay's ≥ 50 ms) and the level is the one the measured median gives."""
     stats, texts, _ = _run(tmp_path, None, watch_s=4.0)
@@ -141,4 +141,4 @@ def test_without_a_relay_the_latency_is_the_hosts_and_the_level_follows_it(
     within = latency["p50_us"] <= latency["margin_us"]
     assert (latency["level"] == "OK") == within, latency
     if not within:
-        assert "> margin 3 ms" in texts, texts
+        assert "> margin 5 ms" in texts, texts
