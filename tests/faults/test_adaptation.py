@@ -110,10 +110,11 @@ def _nominal():
 
 
 @fault(
-    "MRAC adaptation gains Γ_x = Γ_r = 1e5 (×5000, the parameters' maximum) with the "
-    "projection box opened 50×: a misconfiguration that makes the adaptive loop diverge "
+    "MRAC adaptation gains Γ_x = Γ_r = 1e5 (×5000) with the projection box opened 100× "
+    "(both the parameters' maxima): a misconfiguration that makes the adaptive loop diverge "
     "(inside the default box the laws stay bounded even at 1e7; with the stiffer reference "
-    "model of the defaults, 2e4 stays bounded for 10 s)",
+    "model of the defaults, 2e4 stays bounded for 10 s; at 50× the inner loop retuned for "
+    "5 ms of delay keeps the vehicle flying, badly — Z 1.9 m RMS — for 10 s)",
     "failed_safe",
     "the divergence failsafe fires within 1.5 s (tilt beyond 60° for 0.3 s) and "
     "terminates; nothing in the firmware becomes NaN",
@@ -121,7 +122,7 @@ def _nominal():
 @pytest.mark.parametrize("gain", [1e5])
 def test_a_diverging_adaptive_loop_triggers_the_divergence_failsafe(gain: float) -> None:
     config = FirmwareConfig(
-        mrac=MracConfig(Gamma_x=gain, Gamma_r=gain, gain_radius=50.0),
+        mrac=MracConfig(Gamma_x=gain, Gamma_r=gain, gain_radius=100.0),
         failsafe=FailsafeConfig(div_action="terminate"),
     )
     watch = _Watch()
