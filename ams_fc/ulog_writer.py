@@ -190,7 +190,10 @@ class FirmwareUlog:
                 w.record(fmt, values)
 
         def trajectory_setpoint(sp):
-            for fmt, values in ut.trajectory_setpoint_records(sp):
+            # Logged at the clock it is published at, carried there along its derivatives —
+            # what is flown from this instant. A stamped offboard setpoint keeps its older
+            # time (docs/fc_process.md), and ULog wants each topic's stamps in order.
+            for fmt, values in ut.trajectory_setpoint_records(sp.at(fw.scheduler.now_us)):
                 w.record(fmt, values)
 
         def attitude_setpoint(a):

@@ -153,6 +153,12 @@ def test_an_in_process_flight_logs_every_topic_with_its_in_memory_values(tmp_pat
         if k % 10 == 0:
             sp = TrajectorySetpoint(t, np.array([0.0, 0.0, 2.0]), z3, z3, 0.5, z2, z2, z2)
             fw.push(sp)
+        elif k % 10 == 5:  # a stamped offboard setpoint: its time 30 ms before the clock's
+            v = np.array([0.1, 0.0, 0.0])
+            stamped = TrajectorySetpoint(
+                t - 30_000, np.array([0.0, 0.0, 2.0]), v, z3, 0.5, z2, z2, z2
+            )
+            fw.push(stamped)
         if k == 50:
             assert fw.commander.arm(t).accepted
             assert fw.commander.set_mode(FlightMode.OFFBOARD, t).accepted
@@ -167,6 +173,10 @@ def test_an_in_process_flight_logs_every_topic_with_its_in_memory_values(tmp_pat
     assert names == {f.name for f in ut.FORMATS}
     for d in u.data_list:  # every topic's time stamps never go back
         assert np.all(np.diff(d.data["timestamp"].astype(np.int64)) >= 0), d.name
+    # the stamped setpoint is logged where the FC flew it: at the clock, carried 30 ms on
+    sp_log = u.get_dataset("trajectory_setpoint").data
+    assert sp_log["timestamp"][-1] <= fw.scheduler.now_us
+    assert np.any(sp_log["position[0]"] == np.float32(0.1 * 0.03))  # x + v · 30 ms
     assert len(u.get_dataset("ams_wrench_setpoint").data["timestamp"]) == 1000  # 500 Hz
     assert len(u.get_dataset("ams_attitude_setpoint").data["timestamp"]) == 950 // 5  # 100 Hz
 
