@@ -50,12 +50,13 @@ class Row:
 def fly(spec: RunSpec, delays_ms: list[float]) -> list[Row]:
     """One run of ``spec`` per added delay (ms, whole physics steps), in the order given."""
     dt_us = plant_config(load_scenario(spec.scenario), spec).sim.dt_us
-    flights = []
-    for delay in delays_ms:
-        steps = delay * 1e3 / dt_us
-        if not (delay >= 0.0 and steps == round(steps)):
+    steps = [delay * 1e3 / dt_us for delay in delays_ms]
+    for delay, n in zip(delays_ms, steps, strict=True):  # all checked before any flight
+        if not (delay >= 0.0 and n == round(n)):
             raise ValueError(f"--delays-ms: {delay:g} ms is not a whole number of {dt_us} µs steps")
-        metrics, _ = run_inproc(spec, command_delay_steps=round(steps))
+    flights = []
+    for delay, n in zip(delays_ms, steps, strict=True):
+        metrics, _ = run_inproc(spec, command_delay_steps=round(n))
         flights.append(Row(delay, metrics["outcome"], {c: metrics["rms"].get(c) for c in CELLS}))
     first = flights[0]
     return [dataclasses.replace(row, worst_ratio=_worst_ratio(row, first)) for row in flights]

@@ -36,6 +36,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ams_common.cli import CliParser
+from ams_common.typed_config import require_count
 from ams_common.vehicle import VehicleParams
 from ams_fc.estimation.alignment import in_flight_alignment
 from ams_fc.estimation.config import InitialGuess
@@ -96,10 +97,7 @@ def run_inproc(
     (default: a new :class:`ErrorLog` of the true vehicle) receives every step's sample;
     the memory benchmark passes one that also samples the process's RSS.
     """
-    if isinstance(command_delay_steps, bool) or not (
-        isinstance(command_delay_steps, int) and command_delay_steps >= 0
-    ):
-        raise ValueError(f"command_delay_steps: a whole number ≥ 0, got {command_delay_steps!r}")
+    require_count(command_delay_steps, "command_delay_steps", low=0)
     scenario = load_scenario(spec.scenario)
     config = plant_config(scenario, spec)
     truth = config.vehicle

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ams_common.geodesy import PX4_SITL_HOME, Home  # the FC's options need it light
+from ams_common.geodesy import PX4_SITL_HOME, Home  # their home; still exported from here
 from ams_fc.boot import COMPONENT_ID, SYSTEM_ID  # the identity, from the first heartbeat on
 from ams_fc.firmware import Firmware
 from ams_fc.gcs.counters import CounterSources, Rejections
