@@ -47,6 +47,18 @@ def _carry_forward(x, x_dot, x_ddot, dt):
     return x + x_dot * dt + 0.5 * x_ddot * dt * dt, x_dot + x_ddot * dt
 
 
+@njit(cache=True)
+def _carry_forward_jerk(x, x_dot, x_ddot, x_dddot, dt):
+    """(x, ẋ, ẍ) moved along a jerk too: :func:`_carry_forward`'s result plus the
+    third-order terms (x⃛ dt³/6, x⃛ dt²/2, x⃛ dt), so a zero jerk changes no bit of it."""
+    x_new, x_dot_new = _carry_forward(x, x_dot, x_ddot, dt)
+    return (
+        x_new + x_dddot * (dt * dt * dt / 6.0),
+        x_dot_new + 0.5 * x_dddot * dt * dt,
+        x_ddot + x_dddot * dt,
+    )
+
+
 class Topic(Generic[M]):
     """Latest-value channel. ``generation`` counts publications, so a reader can tell new
     data from the value it saw last time (``updated_since``). ``on_publish``, if set, sees
@@ -157,18 +169,25 @@ class TrajectorySetpoint:
     # True when the sender gave a position and nothing of its derivatives (a step): the
     # firmware then shapes it into a limited trajectory (ams_fc.control.setpoint_shaping).
     position_only: bool = False
+    # (3,) m/s³, NWU: the acceleration's rate along which ``at`` carries it (PX4's
+    # trajectory_setpoint.jerk). MAVLink's setpoint has none: a stamped stream's is estimated
+    # from its consecutive accelerations (ams_fc.gcs.jerk); zeros hold the acceleration.
+    jerk: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def at(self, t_us: int) -> TrajectorySetpoint:
         """The setpoint carried forward to ``t_us`` along its own derivatives.
 
         A setpoint published at 50–100 Hz for a moving reference is stale by up to a period
-        when a faster loop reads it; extrapolating with (ṙ, r̈) removes that lag, which for
-        a 0.3 m/s circle would otherwise be millimetres of tracking error.
+        when a faster loop reads it; extrapolating with (ṙ, r̈, r⃛) removes that lag, which
+        for a 0.3 m/s circle would otherwise be millimetres of tracking error. The joints
+        are carried along (ζ̇_d, ζ̈_d): ``ARM_SP`` has no jerk either.
         """
         dt = (t_us - self.t_us) * 1e-6
         if dt == 0.0:
             return self
-        position, velocity = _carry_forward(self.position, self.velocity, self.acceleration, dt)
+        position, velocity, acceleration = _carry_forward_jerk(
+            self.position, self.velocity, self.acceleration, self.jerk, dt
+        )
         joint_angles, joint_rates = _carry_forward(
             self.joint_angles, self.joint_rates, self.joint_accelerations, dt
         )
@@ -176,12 +195,13 @@ class TrajectorySetpoint:
             t_us=t_us,
             position=position,
             velocity=velocity,
-            acceleration=self.acceleration,
+            acceleration=acceleration,
             yaw=self.yaw,
             joint_angles=joint_angles,
             joint_rates=joint_rates,
             joint_accelerations=self.joint_accelerations,
             position_only=self.position_only,
+            jerk=self.jerk,
         )
 
 

@@ -6,7 +6,7 @@ Where a PX4 topic fits, the message is PX4's — its name, its field names, its 
 * ``vehicle_local_position``  x y z vx vy vz heading, validity flags (from ``healthy``)
 * ``vehicle_attitude``        q (w x y z), FRD → NED
 * ``vehicle_angular_velocity`` xyz, rad/s FRD
-* ``trajectory_setpoint``     position velocity acceleration yaw (NED)
+* ``trajectory_setpoint``     position velocity acceleration jerk yaw (NED)
 
 The rest has this project's own names and the firmware's frames (world NWU, body FLU,
 topics.py), one field per topic field:
@@ -63,7 +63,10 @@ VEHICLE_ATTITUDE = UlogFormat("vehicle_attitude", (_T, *_floats(("q", 4))))
 VEHICLE_ANGULAR_VELOCITY = UlogFormat("vehicle_angular_velocity", (_T, *_floats(("xyz", 3))))
 TRAJECTORY_SETPOINT = UlogFormat(
     "trajectory_setpoint",
-    (_T, *_floats(("position", 3), ("velocity", 3), ("acceleration", 3), ("yaw", 0))),
+    (
+        _T,
+        *_floats(("position", 3), ("velocity", 3), ("acceleration", 3), ("jerk", 3), ("yaw", 0)),
+    ),
 )
 ARM_STATE = UlogFormat("ams_arm_state", (_T, *_floats(("joint_angles", 2), ("joint_rates", 2))))
 ARM_SETPOINT = UlogFormat(
@@ -162,7 +165,8 @@ def vehicle_state_records(s: VehicleState) -> list[tuple[UlogFormat, list]]:
 def trajectory_setpoint_records(sp: TrajectorySetpoint) -> list[tuple[UlogFormat, list]]:
     return [
         (TRAJECTORY_SETPOINT,
-         [sp.t_us, *_ned(sp.position), *_ned(sp.velocity), *_ned(sp.acceleration), -sp.yaw]),
+         [sp.t_us, *_ned(sp.position), *_ned(sp.velocity), *_ned(sp.acceleration),
+          *_ned(sp.jerk), -sp.yaw]),
         (ARM_SETPOINT, [sp.t_us, *sp.joint_angles.tolist(), *sp.joint_rates.tolist(),
                         *sp.joint_accelerations.tolist()]),
     ]  # fmt: skip

@@ -64,6 +64,7 @@ LANES = {
     "test_firmware_fidelity.py": "sitl",
     "test_generated_dynamics.py": "unit",
     "test_ground.py": "sitl",
+    "test_jerk.py": "unit",
     "test_kernel_cache.py": "sitl",
     "test_layering.py": "unit",
     "test_link_latency.py": "unit",

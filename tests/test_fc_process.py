@@ -552,6 +552,26 @@ def test_a_stamped_setpoint_is_flown_along_its_trajectory_from_its_stamp(inproc)
     assert sp.t_us == 2_000_000 and sp.at(2_000_000).position[0] == pytest.approx(r0)
 
 
+def test_a_stamped_stream_is_carried_along_its_estimated_jerk(inproc) -> None:
+    """Setpoints of r̈ = r⃛ t, stamped 20 ms apart and 40 ms old on arrival: from the third
+    the setpoint carries the stream's jerk (ams_fc/gcs/jerk.py; NED on the wire, NWU in
+    the firmware); flown from their arrival (COM_OF_STAM_MX = 0, PX4's reading) none."""
+    fw = inproc.fw
+    jerk_ned = (0.3, -0.2, 0.1)
+    for max_age, expect in ((0.1, (0.3, 0.2, -0.1)), (0.0, (0.0, 0.0, 0.0))):
+        fw.params.set("COM_OF_STAM_MX", max_age)
+        start = fw.scheduler.now_us // 1000 + 100
+        for k in range(3):
+            t_ms = start + 20 * k
+            fw.advance_to((t_ms + 40) * 1000)
+            acc = {f"af{ax}": j * t_ms * 1e-3 for ax, j in zip("xyz", jerk_ned, strict=True)}
+            msg = _target(POS_VEL & ~0x01C0, x=1.0, **acc)
+            msg.time_boot_ms = t_ms
+            inproc.exchange(msg)
+        sp = fw.commander.latest_offboard_setpoint
+        assert sp.jerk == pytest.approx(expect, abs=1e-6), max_age
+
+
 def test_setpoint_type_masks_as_px4_reads_them() -> None:
     state = _hover_state()
     # Position only: NED → NWU, velocity and acceleration zero.

@@ -12,8 +12,9 @@ stamp in the vehicle's own clock (what ``ams-ground`` sends: the vehicle time of
 telemetry it evaluated the reference for) that is no older than ``COM_OF_STAM_MX`` makes
 the setpoint's time its stamp (and an ``ARM_SP``'s ``time_usec`` the joint reference's):
 every loop then evaluates it at its own time along its
-velocity and acceleration (:meth:`~ams_fc.topics.TrajectorySetpoint.at`), and the delay and
-jitter of the link drop out of the flight. A stamp in the future, older than the bound, or
+velocity, acceleration and jerk (:meth:`~ams_fc.topics.TrajectorySetpoint.at`; the jerk
+estimated from the stream's consecutive accelerations, :mod:`ams_fc.gcs.jerk`), and the
+delay and jitter of the link drop out of the flight. A stamp in the future, older than the bound, or
 of another clock (MAVSDK stamps its own uptime) is flown from its arrival, as PX4 does; the
 stream's freshness (COM_OF_LOSS_T) is always judged by the arrival.
 """
@@ -28,6 +29,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ams_fc.gcs.context import GroundContext, GroundLink, Message
+from ams_fc.gcs.jerk import JerkEstimator
 from ams_fc.topics import TrajectorySetpoint, VehicleState
 from mavlink_bridge import frames
 from mavlink_bridge import messages as mm
@@ -54,6 +56,7 @@ _YAW_RATE_LIMIT_RADS = 20.0
 _TM_POSITION = (1, 2, 4)
 _TM_VELOCITY = (8, 16, 32)
 _TM_ACCEL = (64, 128, 256)
+_TM_ANY_ACCEL = 64 | 128 | 256
 _TM_FORCE = 512
 _TM_YAW = 1024
 _TM_YAW_RATE = 2048
@@ -246,6 +249,7 @@ class OffboardInput:
         self._last_position_us: int | None = None
         self._arm_sp: tuple[int, mm.ArmSetpoint] | None = None
         self._senders: dict[tuple[int, int], SenderClock] = {}
+        self._jerk = JerkEstimator()
 
     @property
     def _stamp_max(self) -> float:
@@ -295,7 +299,8 @@ class OffboardInput:
             return
         state = self.ctx.fw.topics.vehicle_state.latest
         previous = self._fresh_previous(now)
-        t_sp = stamped_time(boot_ms_to_us(stamp, now), now, self._stamp_max)
+        stamp_us = boot_ms_to_us(stamp, now)
+        t_sp = stamped_time(stamp_us, now, self._stamp_max)
         try:
             sp = offboard_setpoint(
                 msg, t_sp, state, previous, self._joint_reference(t_sp, state, previous)
@@ -303,6 +308,14 @@ class OffboardInput:
         except FieldError as err:
             self.ctx.reject(link, err, "Offboard setpoint")
             return
+        usable = (  # for the jerk estimate (ams_fc.gcs.jerk): stamped, local, r̈ used
+            t_sp == stamp_us
+            and int(msg.coordinate_frame) == mavlink.MAV_FRAME_LOCAL_NED
+            and not int(msg.type_mask) & _TM_ANY_ACCEL
+        )
+        jerk = self._jerk.update(sender, t_sp, sp.acceleration, usable)
+        if jerk.any():
+            sp = dataclasses.replace(sp, jerk=jerk)
         self._last_sp, self._last_position_us = sp, now
         self._senders[sender] = SenderClock(stamp, now)
         self.ctx.fw.push(sp, now)

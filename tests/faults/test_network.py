@@ -35,6 +35,12 @@ from tools.sitl_mavlink import NetemSpec, run_mavlink
 DURATION = 8.0  # s of scenario I: the climb (0–5 s), then 3 s of the circle, scored
 CELLS = ("X", "Z", "phi", "theta")
 LOSSY = LinkFault(loss=0.1, jitter_ms=50.0, reorder=True)  # netem's default: jitter reorders
+#: Per cell, the most a lossy real-time run may cost (RMS over the loss-free RMS).
+TWICE = dict.fromkeys(CELLS, 2.0)
+#: Issue 15, point 3: with the ground link's setpoints flown from their stamps (and carried
+#: along their estimated jerk, ams_fc/gcs/jerk.py) 10 % loss + 50 ms of in-order jitter
+#: costs X at most 1.3× (2.03–2.11× when setpoints were flown from their arrival).
+STAMPED = TWICE | {"X": 1.3}
 
 
 def _fly(tmp_path: Path, netem: NetemSpec | None = None) -> dict:
@@ -67,24 +73,35 @@ def _ratios(rms: dict[str, float | None], reference: dict[str, float]) -> dict[s
 NETWORK_BAR = os.environ.get("AMS_NETWORK_BAR") == "1"
 
 
-def _assert_within_twice(metrics: dict, reference: dict[str, float] | None) -> None:
+def _within(ratios: dict[str, float], bars: dict[str, float]) -> bool:
+    return all(ratios[c] <= bars[c] for c in CELLS)
+
+
+def _assert_within(
+    metrics: dict, reference: dict[str, float] | None, bars: dict[str, float] = TWICE
+) -> None:
     """The run ended with an outcome the runner names (flown to the end, a failsafe, or the
     vehicle lost, each with its reason: never a hang or a crash of the stack) and, with
     AMS_NETWORK_BAR=1, as a run should on a machine that keeps the wall clock's pace:
-    flown or handed to an announced failsafe, within 2× of the loss-free cells. (A vehicle
-    on the wall clock whose processes get no CPU for tens of ms can be lost, lossy link or
-    not: seen with the machine loaded five times over.) The cells are printed either way,
-    the ratios with the bar (pytest -s, the fault report)."""
+    flown or handed to an announced failsafe, within ``bars`` (2×) of the loss-free cells.
+    (A vehicle on the wall clock whose processes get no CPU for tens of ms can be lost,
+    lossy link or not: seen with the machine loaded five times over.) The cells are printed
+    either way, the ratios with the bar (pytest -s, the fault report)."""
     print(f"RMS: { {c: metrics['rms'][c] for c in CELLS} } (outcome {metrics['outcome']})")
     assert metrics["outcome"] == "flown" or metrics["failsafe"] or metrics["lost"], metrics
     if reference is not None:  # NETWORK_BAR
         ratios = _ratios(metrics["rms"], reference)
         print(f"RMS / loss-free RMS: {ratios}")
         assert metrics["outcome"] == "flown" or metrics["failsafe"], metrics["lost"]
-        assert all(r <= 2.0 for r in ratios.values()), f"RMS / loss-free RMS: {ratios}"
+        assert _within(ratios, bars), f"RMS / loss-free RMS: {ratios}, bars {bars}"
 
 
-def _better_of_two(tmp_path: Path, netem: NetemSpec, reference: dict[str, float] | None) -> dict:
+def _better_of_two(
+    tmp_path: Path,
+    netem: NetemSpec,
+    reference: dict[str, float] | None,
+    bars: dict[str, float] = TWICE,
+) -> dict:
     """A lossy real-time flight, flown again once if it misses the bar.
 
     On a shared 2-core VM a CPU stall of tens of ms at the wrong instant can diverge the
@@ -93,11 +110,15 @@ def _better_of_two(tmp_path: Path, netem: NetemSpec, reference: dict[str, float]
     is scored, and both are in the failure message when neither makes it.
     """
     first = _fly(tmp_path / "first", netem)
-    if reference is None or all(r <= 2.0 for r in _ratios(first["rms"], reference).values()):
+    if reference is None or _within(_ratios(first["rms"], reference), bars):
         return first  # without the bar (no reference) a second flight would assert nothing
     second = _fly(tmp_path / "second", netem)
-    worst = max(_ratios(first["rms"], reference).values())
-    return second if max(_ratios(second["rms"], reference).values()) <= worst else first
+
+    def worst(run: dict) -> float:  # the largest ratio to its bar
+        ratios = _ratios(run["rms"], reference)
+        return max(ratios[c] / bars[c] for c in CELLS)
+
+    return second if worst(second) <= worst(first) else first
 
 
 def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> None:
@@ -120,7 +141,7 @@ def test_real_time_plant_link_loss_and_jitter_flies_within_twice(
 ) -> None:
     netem = NetemSpec(plant=LinkFault(loss=0.1, jitter_ms=2.0))  # in order: a wire's
     metrics = _better_of_two(tmp_path, netem, loss_free)
-    _assert_within_twice(metrics, loss_free)
+    _assert_within(metrics, loss_free)
     for direction in ("forward", "back"):
         _assert_loss_injected(metrics["netem"]["plant"], direction)
 
@@ -137,7 +158,25 @@ def test_real_time_ground_link_loss_and_jitter_flies_within_twice(
     tmp_path: Path, loss_free: dict | None
 ) -> None:
     metrics = _better_of_two(tmp_path, NetemSpec(ground=LOSSY), loss_free)
-    _assert_within_twice(metrics, loss_free)
+    _assert_within(metrics, loss_free)
+    for direction in ("forward", "back"):
+        _assert_loss_injected(metrics["netem"]["ground"], direction)
+
+
+@pytest.mark.realtime
+@fault(
+    "ground link, real time: 10 % loss and 50 ms of jitter in order both ways (stamped setpoints)",
+    "recovered",
+    "scenario I ends flown or in an announced failsafe, never silently lost; with "
+    "AMS_NETWORK_BAR=1 X RMS within 1.3× and Z/φ/θ within 2× of the loss-free real-time run",
+    "10 % of setpoints and telemetry; the rest 0–50 ms late, flown from their stamps",
+)
+def test_real_time_ground_link_in_order_jitter_is_flown_from_the_stamps(
+    tmp_path: Path, loss_free: dict | None
+) -> None:
+    netem = NetemSpec(ground=LinkFault(loss=0.1, jitter_ms=50.0))
+    metrics = _better_of_two(tmp_path, netem, loss_free, STAMPED)
+    _assert_within(metrics, loss_free, STAMPED)
     for direction in ("forward", "back"):
         _assert_loss_injected(metrics["netem"]["ground"], direction)
 
