@@ -40,7 +40,7 @@ from ams_fc.gcs import (
     param_float_from_int32,
     stamped_time,
 )
-from ams_fc.topics import VehicleState
+from ams_fc.topics import TrajectorySetpoint, VehicleState
 from mavlink_bridge import messages as mm
 from mavlink_bridge.errors import FieldError
 from mavlink_bridge.transport import UdpEndpoint
@@ -570,6 +570,23 @@ def test_a_stamped_stream_is_carried_along_its_estimated_jerk(inproc) -> None:
             inproc.exchange(msg)
         sp = fw.commander.latest_offboard_setpoint
         assert sp.jerk == pytest.approx(expect, abs=1e-6), max_age
+
+
+def test_arm_state_reports_the_joint_reference_flown_now(inproc) -> None:
+    """ARM_STATE's ζ_d is the reference the inner loop flies at the sample's time: the
+    latest setpoint carried along its joint rates, not the value it arrived with."""
+    fw = inproc.fw
+    fw.advance_to(1_000_000)
+    rates = np.array([0.5, -0.25])
+    sp = TrajectorySetpoint(
+        1_000_000, np.zeros(3), np.zeros(3), np.zeros(3), 0.0, np.array([0.2, 0.4]), rates,
+        np.zeros(2),
+    )  # fmt: skip
+    fw.topics.trajectory_setpoint.publish(sp)  # as the commander publishes what it flies
+    stream = inproc.protocol.telemetry.streams[mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY]
+    msg = inproc.protocol.telemetry.build(stream, 1_100_000)
+    reported = mm.decode_arm_state(msg).angles_setpoint
+    assert reported == pytest.approx([0.2 + 0.5 * 0.1, 0.4 - 0.25 * 0.1], abs=1e-6)
 
 
 def test_setpoint_type_masks_as_px4_reads_them() -> None:

@@ -396,7 +396,8 @@ class Telemetry:
             return None
         sp = self.ctx.fw.topics.trajectory_setpoint.latest
         out = self.ctx.fw.topics.actuator_outputs.latest
-        target = sp.joint_angles if sp is not None else state.joint_angles
+        # the reference the inner loop flies now: the setpoint carried to the clock
+        target = sp.at(now_us).joint_angles if sp is not None else state.joint_angles
         torques = out.joint_torques if out is not None else np.zeros(2)
         try:
             return mm.encode_arm_state(
