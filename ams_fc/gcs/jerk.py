@@ -46,9 +46,6 @@ AGREE_ABS = 0.05
 #: Beyond this (m/s³) an estimate is not a trajectory a multirotor flies: not used.
 JERK_LIMIT = 50.0
 
-_ZERO = np.zeros(3)
-_ZERO.flags.writeable = False
-
 
 @dataclass(frozen=True, slots=True)
 class _Sample:
@@ -71,22 +68,22 @@ class JerkEstimator:
         ``acceleration`` (3,) m/s² NWU; zeros unless two agreeing differences end here.
 
         ``usable``: stamped in the vehicle's clock, LOCAL_NED, all three accelerations used.
-        The returned array is read-only and may be shared.
+        The array is the caller's (writable, as every setpoint array: one numba
+        specialization of the carry serves them all).
         """
         last = self._last
         if not usable:
             self._last = None
-            return _ZERO
+            return np.zeros(3)
         jerk = None
         if last is not None and last.sender == sender and 0 < t_us - last.t_us <= MAX_GAP_US:
             jerk = (acceleration - last.acceleration) / ((t_us - last.t_us) * 1e-6)
         self._last = _Sample(sender, t_us, np.array(acceleration, dtype=float), jerk)
         if jerk is None or last is None or last.jerk is None:
-            return _ZERO
+            return np.zeros(3)
         size = float(np.linalg.norm(jerk))
         spread = float(np.linalg.norm(jerk - last.jerk))
         bound = AGREE_REL * max(size, float(np.linalg.norm(last.jerk))) + AGREE_ABS
         if spread > bound or size > JERK_LIMIT:
-            return _ZERO
-        jerk.flags.writeable = False
-        return jerk
+            return np.zeros(3)
+        return jerk.copy()  # the stored difference stays ours
