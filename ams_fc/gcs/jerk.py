@@ -1,7 +1,8 @@
 """The jerk of a stamped setpoint stream, from its consecutive accelerations (beyond PX4).
 
 A stamped offboard setpoint (:mod:`ams_fc.gcs.setpoints`) is flown at each loop's time,
-carried from its stamp along its own derivatives (:meth:`~ams_fc.topics.TrajectorySetpoint.at`).
+carried from its stamp along its own derivatives
+(:meth:`~ams_fc.topics.TrajectorySetpoint.at`).
 SET_POSITION_TARGET_LOCAL_NED carries no jerk, so without one the carry holds the
 acceleration over the setpoint's age. On scenario I's circle (r = 0.5 m, ω = 2π/10 s,
 ‖r⃛‖ = ω³ r = 0.12 m/s³) a ground link 100 ms late puts that feed-forward off by

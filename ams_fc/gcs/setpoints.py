@@ -11,12 +11,12 @@ from its arrival, so a setpoint 50 ms late on the ground link is flown 50 ms lat
 stamp in the vehicle's own clock (what ``ams-ground`` sends: the vehicle time of the
 telemetry it evaluated the reference for) that is no older than ``COM_OF_STAM_MX`` makes
 the setpoint's time its stamp (and an ``ARM_SP``'s ``time_usec`` the joint reference's):
-every loop then evaluates it at its own time along its
-velocity, acceleration and jerk (:meth:`~ams_fc.topics.TrajectorySetpoint.at`; the jerk
-estimated from the stream's consecutive accelerations, :mod:`ams_fc.gcs.jerk`), and the
-delay and jitter of the link drop out of the flight. A stamp in the future, older than the bound, or
-of another clock (MAVSDK stamps its own uptime) is flown from its arrival, as PX4 does; the
-stream's freshness (COM_OF_LOSS_T) is always judged by the arrival.
+every loop then evaluates it at its own time along its velocity, acceleration and jerk
+(:meth:`~ams_fc.topics.TrajectorySetpoint.at`; the jerk estimated from the stream's
+consecutive accelerations, :mod:`ams_fc.gcs.jerk`), and the delay and jitter of the link
+drop out of the flight. A stamp in the future, older than the bound, or of another clock
+(MAVSDK stamps its own uptime) is flown from its arrival, as PX4 does; the stream's
+freshness (COM_OF_LOSS_T) is always judged by the arrival.
 """
 
 from __future__ import annotations
