@@ -154,14 +154,39 @@ def test_the_arm_holds_every_pose_without_a_limit_cycle(zeta1, zeta2):
 
 
 # --- 4. outcomes told as outcomes -------------------------------------------------------------
-def _short_log() -> ErrorLog:
+def _short_log(roll_rate: float = 0.0, pitch: float = 0.0) -> ErrorLog:
+    """10 steps of 1 ms near (0, 0, 2) m at ``pitch`` (rad), rolling at ``roll_rate`` rad/s
+    from level."""
     log = ErrorLog(VehicleParams())
     ref = Reference(np.array([0.0, 0.0, 2.0]), np.zeros(3), np.zeros(3), np.zeros(2),
                     np.zeros(2), np.zeros(2), 0.0)  # fmt: skip
     for k in range(10):
-        q = np.array([0.001 * k, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        q = np.array([0.001 * k, 0.0, 2.0, roll_rate * 0.001 * k, pitch, 0.0, 0.0, 0.0])
         log.add(0.001 * k, q, ref, np.zeros(3), True)
     return log
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(("roll_rate", "pitch", "lost_at"), [
+    (300.0, 0.0, 0.006),  # φ passes 90° (π/2 at 5.24 ms) between the samples at 5 and 6 ms
+    (0.0, 0.0, None),  # level: flown
+    (0.0, 1.2, None),  # pitched 69°, upright: flown
+])  # fmt: skip
+def test_a_vehicle_that_turned_upside_down_was_lost_whatever_the_firmware_said(
+    roll_rate: float, pitch: float, lost_at: float | None
+) -> None:
+    """The truth's tilt past 90° (cos φ cos θ < 0) is a lost vehicle even without a failsafe
+    or a plant error (an estimate that diverged with the vehicle announces nothing): no
+    cells, outcome ``lost`` at the first such sample."""
+    scenario = load_scenario("II")
+    config = plant_config(scenario, RunSpec("II", "firmware"))
+    log = _short_log(roll_rate, pitch)
+    m = run_metrics(RunSpec("II"), scenario, config, log, Outcome(), (0.01, 1.0), {})
+    if lost_at is None:
+        assert m["outcome"] == "flown" and m["lost"] is None
+        return
+    assert m["outcome"] == "lost" and m["lost_t_s"] == pytest.approx(lost_at)
+    assert "upside down at t = 0.006 s" in m["lost"] and m["rms"]["X"] is None
 
 
 @pytest.mark.unit

@@ -84,6 +84,15 @@ class ErrorLog:
         for chunk in self._chunks:
             chunk[:, 19] = 1.0
 
+    def upside_down_at(self) -> float | None:
+        """The first time (s) the true attitude had the body's z axis below the horizon —
+        cos φ cos θ < 0, a tilt past 90°: the thrust points at the ground, and the vehicle is
+        lost whatever its firmware believed (an estimate gone wrong with it says nothing) —
+        or None if it never did."""
+        table = self._table()
+        flipped = np.cos(table[:, 4]) * np.cos(table[:, 5]) < 0.0  # q columns 1–8: φ, θ
+        return float(table[np.argmax(flipped), 0]) if flipped.any() else None
+
     @property
     def any_scored(self) -> bool:
         return bool(np.any(self._table()[:, 19] != 0.0))

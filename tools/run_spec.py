@@ -130,9 +130,15 @@ def run_metrics(
 
     ``timing`` is (simulated s, wall s). A run that was not flown to the end has no cells
     (null: the errors of a vehicle landing on a failsafe or tumbling measure the failure, not
-    tracking); what it flew is kept under ``as_flown`` for diagnosis, never in a table.
+    tracking); what it flew is kept under ``as_flown`` for diagnosis, never in a table. A
+    vehicle whose true attitude turned upside down (:meth:`ErrorLog.upside_down_at`) was
+    lost, even where the plant could integrate on and no failsafe was announced.
     """
     duration, wall = timing
+    flipped_at = log.upside_down_at()
+    if outcome.lost is None and flipped_at is not None:
+        lost = f"the vehicle turned upside down at t = {flipped_at:.3f} s (true tilt past 90°)"
+        outcome = dataclasses.replace(outcome, lost=lost, lost_at_s=flipped_at)
     flown = log.metrics()
     cells = flown
     if outcome.kind != "flown":
