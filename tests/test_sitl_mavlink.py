@@ -11,6 +11,7 @@ arrive). Measured over 8 s of scenario I: the trajectories differ by < 1 mm and 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -88,7 +89,11 @@ def test_paper_fidelity_is_refused_over_mavlink(tmp_path: Path) -> None:
         run_mavlink(RunSpec("I", fidelity="paper"), tmp_path)
 
 
-def test_ctrl_c_stops_every_child(tmp_path: Path) -> None:
+@pytest.mark.parametrize("how", ["SIGINT", "SIGKILL"])
+def test_ctrl_c_stops_every_child_and_a_killed_runner_leaves_none(tmp_path: Path, how: str) -> None:
+    """Ctrl-C: the runner stops its three processes and says so (exit 130). Killed outright
+    (SIGKILL: the OOM killer, a CI time-out) it cannot: the children end on their own
+    (PR_SET_PDEATHSIG), none left running."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.sitl", "I", "--no-figures", "--out", str(tmp_path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint,
@@ -102,11 +107,29 @@ def test_ctrl_c_stops_every_child(tmp_path: Path) -> None:
         ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
     ).stdout.split()
     assert len(children) == 3
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, how))
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in err
-    for pid in children:
-        assert subprocess.run(["kill", "-0", pid], capture_output=True).returncode != 0
+    if how == "SIGINT":
+        assert proc.returncode == 130 and "interrupted" in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    deadline = time.monotonic() + 30  # SIGTERM: each closes its logs, then exits
+    alive = children
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [pid for pid in alive if _running(pid)]
+    for pid in alive:  # no orphan outlives a failing test
+        os.kill(int(pid), signal.SIGKILL)
+    assert not alive, f"still running after the runner's {how}: {alive}"
+
+
+def _running(pid: str) -> bool:
+    """The process exists and is not a zombie (an orphan's zombie waits for init)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
 
 
 @pytest.mark.realtime
