@@ -127,6 +127,18 @@ def _assert_loss_injected(counters: dict, direction: str, p: float = 0.1) -> Non
     assert n > 300 and abs(c["dropped"] - p * n) < 5 * np.sqrt(n * p * (1 - p)), c
 
 
+def _fly_lossy(
+    tmp_path: Path, netem: NetemSpec, loss_free: dict | None, bars: dict[str, float] = TWICE
+) -> None:
+    """The better of two real-time flights over the faulty link, held to ``bars`` with the
+    bar (:func:`_assert_within`), its 10 % loss injected both ways."""
+    metrics = _better_of_two(tmp_path, netem, loss_free, bars)
+    _assert_within(metrics, loss_free, bars)
+    link = "plant" if netem.plant is not None else "ground"
+    for direction in ("forward", "back"):
+        _assert_loss_injected(metrics["netem"][link], direction)
+
+
 @pytest.mark.realtime
 @fault(
     "plant link, real time: 10 % loss and 2 ms of jitter (in order) both ways",
@@ -140,10 +152,7 @@ def test_real_time_plant_link_loss_and_jitter_flies_within_twice(
     tmp_path: Path, loss_free: dict | None
 ) -> None:
     netem = NetemSpec(plant=LinkFault(loss=0.1, jitter_ms=2.0))  # in order: a wire's
-    metrics = _better_of_two(tmp_path, netem, loss_free)
-    _assert_within(metrics, loss_free)
-    for direction in ("forward", "back"):
-        _assert_loss_injected(metrics["netem"]["plant"], direction)
+    _fly_lossy(tmp_path, netem, loss_free)
 
 
 @pytest.mark.realtime
@@ -157,10 +166,7 @@ def test_real_time_plant_link_loss_and_jitter_flies_within_twice(
 def test_real_time_ground_link_loss_and_jitter_flies_within_twice(
     tmp_path: Path, loss_free: dict | None
 ) -> None:
-    metrics = _better_of_two(tmp_path, NetemSpec(ground=LOSSY), loss_free)
-    _assert_within(metrics, loss_free)
-    for direction in ("forward", "back"):
-        _assert_loss_injected(metrics["netem"]["ground"], direction)
+    _fly_lossy(tmp_path, NetemSpec(ground=LOSSY), loss_free)
 
 
 @pytest.mark.realtime
@@ -174,11 +180,7 @@ def test_real_time_ground_link_loss_and_jitter_flies_within_twice(
 def test_real_time_ground_link_in_order_jitter_is_flown_from_the_stamps(
     tmp_path: Path, loss_free: dict | None
 ) -> None:
-    netem = NetemSpec(ground=LinkFault(loss=0.1, jitter_ms=50.0))
-    metrics = _better_of_two(tmp_path, netem, loss_free, STAMPED)
-    _assert_within(metrics, loss_free, STAMPED)
-    for direction in ("forward", "back"):
-        _assert_loss_injected(metrics["netem"]["ground"], direction)
+    _fly_lossy(tmp_path, NetemSpec(ground=LinkFault(loss=0.1, jitter_ms=50.0)), loss_free, STAMPED)
 
 
 @fault(
