@@ -29,6 +29,7 @@ from ams_common.typed_config import with_overrides
 from mavlink_bridge.arm import encode_arm_setpoint
 from mavlink_bridge.transport import free_udp_ports
 from sim_plant.config import PlantConfig, dump_config
+from tools.interrupts import terminate_with_parent
 from tools.sitl_mavlink import stop_process
 
 HOST = "127.0.0.1"
@@ -186,6 +187,12 @@ def sitl(
         args.append("--realtime")
         plant_args.append("--realtime")
     procs: list[subprocess.Popen] = []
+    worker = os.getpid()
+
+    def child_setup() -> None:  # the tests may Ctrl-C it; it ends with a killed worker
+        default_sigint()
+        terminate_with_parent(worker)
+
     try:
         with (tmp_path / "fc_stderr.txt").open("w") as err:
             fc_started = time.monotonic()
@@ -193,7 +200,7 @@ def sitl(
                 subprocess.Popen(
                     command("ams-fc", "ams_fc.mavlink_fc") + args,
                     stderr=err,
-                    preexec_fn=default_sigint,  # the tests may Ctrl-C it
+                    preexec_fn=child_setup,
                     env=None if fc_env is None else {**os.environ, **fc_env},
                 )
             )
@@ -203,7 +210,7 @@ def sitl(
                     command("ams-plant", "sim_plant.process") + plant_args,
                     stdout=out,
                     stderr=subprocess.STDOUT,
-                    preexec_fn=default_sigint,
+                    preexec_fn=child_setup,
                 )
             )
         yield Sitl(

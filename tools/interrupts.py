@@ -1,5 +1,6 @@
 """Ctrl-C that always interrupts, and SIGTERM treated as Ctrl-C, so that a command stopped
-either way cleans up the same way.
+either way cleans up the same way; and children that end with the process that started
+them, when that one is killed outright and can clean up nothing.
 
 Python raises KeyboardInterrupt on SIGINT only if SIGINT was not ignored when it started;
 a shell starts background jobs (``cmd &``, a CI script's) with SIGINT ignored, and a child
@@ -9,11 +10,16 @@ handler itself (:func:`ctrl_c_interrupts`), or ``kill -INT`` would not reach it.
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["ctrl_c_interrupts", "sigterm_as_interrupt"]
+__all__ = ["ctrl_c_interrupts", "sigterm_as_interrupt", "terminate_with_parent"]
+
+_PR_SET_PDEATHSIG = 1  # prctl(2)
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
@@ -42,3 +48,17 @@ def sigterm_as_interrupt() -> Iterator[None]:
             yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def terminate_with_parent(parent_pid: int) -> None:
+    """``preexec_fn`` of a child: SIGTERM to it when its parent dies (Linux's
+    PR_SET_PDEATHSIG), so that a runner killed outright — SIGKILL, the OOM killer, a CI
+    job's time-out — leaves no FC or plant running on (the FC serves its ground links
+    without a plant, by design, and would spin for ever). ``parent_pid`` is the parent's
+    pid, read before the fork: a parent already gone by the prctl call is caught by the
+    check after it. Elsewhere than Linux: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != parent_pid:
+        os._exit(1)

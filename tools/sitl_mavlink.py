@@ -30,11 +30,9 @@ last line it printed.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -54,6 +52,7 @@ from sim_plant.config import dump_config
 from sim_plant.process import LOST_EXIT
 from tools.goals import Outcome
 from tools.ground import FAILSAFE_EXIT
+from tools.interrupts import terminate_with_parent
 from tools.kernels import warm_kernels
 from tools.mass_estimate import pickup_adaptation, trace_from_tlog
 from tools.metrics import ErrorLog
@@ -99,22 +98,6 @@ def _csv(values: np.ndarray) -> str:
     return ",".join(repr(float(v)) for v in values)  # repr: the exact float, no rounding
 
 
-_PR_SET_PDEATHSIG = 1  # prctl(2)
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """``preexec_fn`` of a child: SIGTERM to it when the runner dies (Linux's
-    PR_SET_PDEATHSIG), so that a runner killed outright — SIGKILL, the OOM killer, a CI
-    job's time-out — leaves no FC or plant running on (the FC serves its ground links
-    without a plant, by design, and would spin for ever). A runner already gone between
-    the fork and the prctl call is caught by the parent check. Elsewhere: nothing."""
-    if not sys.platform.startswith("linux"):
-        return
-    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    if os.getppid() != parent_pid:
-        os._exit(1)
-
-
 class _Children:
     """The three processes: started with their output in the run directory, all killed
     when the run ends, however it ends — and, on Linux, when the runner itself is killed."""
@@ -135,7 +118,7 @@ class _Children:
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
-            preexec_fn=lambda: _die_with_parent(runner),
+            preexec_fn=lambda: terminate_with_parent(runner),
         )
 
     def ready_file(self, name: str) -> Path:
