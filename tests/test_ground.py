@@ -24,7 +24,13 @@ from ams_common.vehicle import VehicleParams
 from mavlink_bridge import messages as mm
 from mavlink_bridge.transport import UdpEndpoint
 from tests.helpers import default_sigint, free_udp_ports, ignored_sigint
-from tools.ground import COMMAND_RETRY_S, OffboardClient
+from tools.ground import (
+    COMMAND_RETRY_S,
+    GroundError,
+    OffboardClient,
+    VehicleFailsafeError,
+    _fly_scenario,
+)
 from tools.scenario import load_scenario
 
 HOST = "127.0.0.1"
@@ -224,6 +230,53 @@ def test_an_unanswered_command_is_sent_again() -> None:
         assert result == mavlink2.MAV_RESULT_ACCEPTED
         assert confirmations[:2] == [0, 1]
         assert time.monotonic() - t0 >= COMMAND_RETRY_S
+    finally:
+        done.set()
+        thread.join(timeout=5.0)
+        client.close()
+        vehicle.close()
+
+
+@pytest.mark.parametrize(
+    ("status", "raised"),
+    [(mavlink2.MAV_STATE_CRITICAL, VehicleFailsafeError), (mavlink2.MAV_STATE_ACTIVE, GroundError)],
+)
+def test_leaving_offboard_while_critical_is_the_vehicles_failsafe_without_its_text(
+    status: int, raised: type
+) -> None:
+    """The vehicle switches to LAND mid-flight and its failsafe's one STATUSTEXT was lost
+    (a lossy link): the heartbeat's CRITICAL, which PX4 repeats while a failsafe acts,
+    still names it the vehicle's failsafe (exit status 3, the flight's outcome); without
+    it, leaving OFFBOARD is the script's error (exit status 1)."""
+    (port,) = free_udp_ports(1)
+    client = OffboardClient(
+        f"udpin:{HOST}:{port}", load_scenario("I"), VehicleParams(), 50.0, 5.0, lambda _: None
+    )
+    vehicle = mavutil.mavlink_connection(
+        f"udpout:{HOST}:{port}", source_system=1, source_component=1
+    )
+    land = (4 << 16) | (6 << 24)  # PX4 custom mode AUTO.LAND
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    done = threading.Event()
+
+    def serve() -> None:
+        t_ms = 1000
+        while not done.is_set():
+            t_ms += 20
+            vehicle.mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            vehicle.mav.heartbeat_send(
+                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, land, status
+            )
+            time.sleep(0.02)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        client.t_start_ms = 1000  # OFFBOARD was accepted at 1 s
+        client.wait("the vehicle's clock", lambda: client.time_ms, 5.0)
+        with pytest.raises(raised, match="left OFFBOARD") as info:
+            _fly_scenario(client, 30.0)
+        assert type(info.value) is raised  # (a VehicleFailsafeError is a GroundError too)
     finally:
         done.set()
         thread.join(timeout=5.0)

@@ -344,6 +344,12 @@ def _fly_scenario(c: OffboardClient, duration: float) -> None:
             left = f"the vehicle left OFFBOARD at t = {at:.2f} s (mode {mode}, armed {c.armed()})"
             if c.failsafe:
                 raise VehicleFailsafeError(f"{left}: {c.failsafe}")
+            if c.heartbeat.system_status == mavlink.MAV_STATE_CRITICAL:
+                # PX4's heartbeat says CRITICAL while a failsafe acts, every second: on a
+                # lossy link the one STATUSTEXT that named it may be what was lost
+                raise VehicleFailsafeError(
+                    f"{left}: a failsafe (HEARTBEAT CRITICAL; its announcement did not arrive)"
+                )
             raise GroundError(left)
 
 

@@ -20,6 +20,9 @@ from contextlib import contextmanager
 __all__ = ["ctrl_c_interrupts", "sigterm_as_interrupt", "terminate_with_parent"]
 
 _PR_SET_PDEATHSIG = 1  # prctl(2)
+# Looked up here, in the parent: between fork and exec only the call itself runs (dlopen and
+# dlsym take the loader's lock, which another thread of the parent may hold at the fork).
+_prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
@@ -56,9 +59,11 @@ def terminate_with_parent(parent_pid: int) -> None:
     job's time-out — leaves no FC or plant running on (the FC serves its ground links
     without a plant, by design, and would spin for ever). ``parent_pid`` is the parent's
     pid, read before the fork: a parent already gone by the prctl call is caught by the
-    check after it. Elsewhere than Linux: nothing."""
-    if not sys.platform.startswith("linux"):
+    check after it. The kernel sends the signal when the *thread* that started the child
+    ends: start it from one that outlives it (the runners start theirs from the thread that
+    also stops them). Elsewhere than Linux: nothing."""
+    if _prctl is None:
         return
-    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     if os.getppid() != parent_pid:
         os._exit(1)

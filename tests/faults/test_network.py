@@ -192,7 +192,10 @@ def test_real_time_ground_link_in_order_jitter_is_flown_from_the_stamps(
 def test_lockstep_plant_link_loss_recovers_by_resending(tmp_path: Path) -> None:
     spec = RunSpec("I", duration=6.0)  # one second of the circle scored: enough to see it fly
     netem = NetemSpec(plant=LinkFault(loss=0.1))
-    metrics, _ = run_mavlink(spec, tmp_path, netem=netem, plant_timeout_s=0.005, plant_resends=50)
+    # Resends for 5 s of silence (the most --resends takes): an FC that a loaded machine
+    # stalls for longer than 50 × 5 ms (seen: the suite at a real-time factor of 0.11) is
+    # not a lost link, and a hang is still bounded.
+    metrics, _ = run_mavlink(spec, tmp_path, netem=netem, plant_timeout_s=0.005, plant_resends=1000)
     truth = np.load(tmp_path / "truth.npy")
     assert truth["answered"].all()  # lockstep: no step was taken without its answer
     plant = json.loads((tmp_path / "plant_stats.json").read_text())["process"]
