@@ -20,7 +20,11 @@ too: pymavlink drops unsigned or wrongly signed ones (but RADIO_STATUS, ADSB_VEH
 COLLISION, as PX4), and the summary counts them (``rejected_input``).
 
 Every wait is bounded in wall-clock time (``--timeout``, ``--land-timeout``) and fails with
-one line ``ams-ground: error: …`` and exit status 1. SIGINT stops it (status 130).
+one line ``ams-ground: error: …`` and exit status 1. SIGINT stops it (status 130). The
+vehicle leaving OFFBOARD on a failsafe of its own — announced by STATUSTEXT, or, where a
+lossy link dropped that one message, by the HEARTBEAT's CRITICAL that PX4 repeats while a
+failsafe acts — ends it with ``ams-ground: failsafe: …`` and exit status 3: the flight's
+outcome, not the script's fault.
 """
 
 from __future__ import annotations
