@@ -89,9 +89,9 @@ class ErrorLog:
         cos φ cos θ < 0, a tilt past 90°: the thrust points at the ground, and the vehicle is
         lost whatever its firmware believed (an estimate gone wrong with it says nothing) —
         or None if it never did."""
-        table = self._table()
-        flipped = np.cos(table[:, 4]) * np.cos(table[:, 5]) < 0.0  # q columns 1–8: φ, θ
-        return float(table[np.argmax(flipped), 0]) if flipped.any() else None
+        series = self.time_series()  # the cached series the scoring reads next
+        flipped = np.cos(series[:, 4]) * np.cos(series[:, 5]) < 0.0  # q columns 1–8: φ, θ
+        return float(series[np.argmax(flipped), 0]) if flipped.any() else None
 
     @property
     def any_scored(self) -> bool:
