@@ -44,7 +44,7 @@ class Row:
 
     @property
     def flown(self) -> bool:
-        return all(self.rms[c] is not None for c in CELLS)
+        return self.outcome == "flown"  # (run_metrics gives cells to flown runs only)
 
 
 def fly(spec: RunSpec, delays_ms: list[float]) -> list[Row]:
