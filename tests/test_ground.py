@@ -7,6 +7,7 @@ the ground script must follow the vehicle's clock to keep its stream rate in sim
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import signal
@@ -14,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -197,9 +199,12 @@ def test_sigint_exits_cleanly(inherited) -> None:
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
 
 
-def test_an_unanswered_command_is_sent_again() -> None:
-    """A COMMAND_LONG or its ACK lost on the way: the client sends it again after
-    COMMAND_RETRY_S with ``confirmation`` counting up (as MAVSDK does), and takes the ACK."""
+@contextlib.contextmanager
+def _client_of_a_fake_vehicle(
+    serve: Callable[[mavutil.mavfile], None],
+) -> Iterator[OffboardClient]:
+    """An OffboardClient (scenario I) on a free port and a pymavlink "vehicle" sending to
+    it; ``serve(vehicle)`` is called in a loop on a thread until the block ends."""
     (port,) = free_udp_ports(1)
     client = OffboardClient(
         f"udpin:{HOST}:{port}", load_scenario("I"), VehicleParams(), 50.0, 5.0, lambda _: None
@@ -207,34 +212,43 @@ def test_an_unanswered_command_is_sent_again() -> None:
     vehicle = mavutil.mavlink_connection(
         f"udpout:{HOST}:{port}", source_system=1, source_component=1
     )
-    confirmations: list[int] = []
     done = threading.Event()
 
-    def serve() -> None:  # answers only the second attempt: the first "was lost"
+    def loop() -> None:
         while not done.is_set():
-            vehicle.mav.heartbeat_send(
-                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0
-            )
-            msg = vehicle.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.1)
-            if msg is not None:
-                confirmations.append(msg.confirmation)
-                if msg.confirmation >= 1:
-                    vehicle.mav.command_ack_send(msg.command, mavlink2.MAV_RESULT_ACCEPTED)
+            serve(vehicle)
 
-    thread = threading.Thread(target=serve, daemon=True)
+    thread = threading.Thread(target=loop, daemon=True)
     thread.start()
     try:
+        yield client
+    finally:
+        done.set()
+        thread.join(timeout=5.0)
+        client.close()
+        vehicle.close()
+
+
+def test_an_unanswered_command_is_sent_again() -> None:
+    """A COMMAND_LONG or its ACK lost on the way: the client sends it again after
+    COMMAND_RETRY_S with ``confirmation`` counting up (as MAVSDK does), and takes the ACK."""
+    confirmations: list[int] = []
+
+    def serve(vehicle: mavutil.mavfile) -> None:  # answers only the second attempt
+        vehicle.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0)
+        msg = vehicle.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.1)
+        if msg is not None:  # the first "was lost"
+            confirmations.append(msg.confirmation)
+            if msg.confirmation >= 1:
+                vehicle.mav.command_ack_send(msg.command, mavlink2.MAV_RESULT_ACCEPTED)
+
+    with _client_of_a_fake_vehicle(serve) as client:
         client.wait("a heartbeat", lambda: client.heartbeat, 5.0)
         t0 = time.monotonic()
         result = client.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         assert result == mavlink2.MAV_RESULT_ACCEPTED
         assert confirmations[:2] == [0, 1]
         assert time.monotonic() - t0 >= COMMAND_RETRY_S
-    finally:
-        done.set()
-        thread.join(timeout=5.0)
-        client.close()
-        vehicle.close()
 
 
 @pytest.mark.parametrize(
@@ -248,37 +262,21 @@ def test_leaving_offboard_while_critical_is_the_vehicles_failsafe_without_its_te
     (a lossy link): the heartbeat's CRITICAL, which PX4 repeats while a failsafe acts,
     still names it the vehicle's failsafe (exit status 3, the flight's outcome); without
     it, leaving OFFBOARD is the script's error (exit status 1)."""
-    (port,) = free_udp_ports(1)
-    client = OffboardClient(
-        f"udpin:{HOST}:{port}", load_scenario("I"), VehicleParams(), 50.0, 5.0, lambda _: None
-    )
-    vehicle = mavutil.mavlink_connection(
-        f"udpout:{HOST}:{port}", source_system=1, source_component=1
-    )
     land = (4 << 16) | (6 << 24)  # PX4 custom mode AUTO.LAND
     base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    done = threading.Event()
+    clock = {"ms": 1000}
 
-    def serve() -> None:
-        t_ms = 1000
-        while not done.is_set():
-            t_ms += 20
-            vehicle.mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            vehicle.mav.heartbeat_send(
-                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, land, status
-            )
-            time.sleep(0.02)
+    def serve(vehicle: mavutil.mavfile) -> None:  # its clock, and LAND in every heartbeat
+        clock["ms"] += 20
+        vehicle.mav.attitude_send(clock["ms"], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        vehicle.mav.heartbeat_send(
+            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, land, status
+        )
+        time.sleep(0.02)
 
-    thread = threading.Thread(target=serve, daemon=True)
-    thread.start()
-    try:
+    with _client_of_a_fake_vehicle(serve) as client:
         client.t_start_ms = 1000  # OFFBOARD was accepted at 1 s
         client.wait("the vehicle's clock", lambda: client.time_ms, 5.0)
         with pytest.raises(raised, match="left OFFBOARD") as info:
             _fly_scenario(client, 30.0)
         assert type(info.value) is raised  # (a VehicleFailsafeError is a GroundError too)
-    finally:
-        done.set()
-        thread.join(timeout=5.0)
-        client.close()
-        vehicle.close()
