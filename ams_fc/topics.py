@@ -38,7 +38,7 @@ __all__ = [
 
 
 @njit(cache=True)
-def _carry_forward(x, x_dot, x_ddot, dt):
+def carry_forward(x, x_dot, x_ddot, dt):
     """(x + ẋ dt + ½ ẍ dt², ẋ + ẍ dt): a setpoint moved along its own derivatives.
 
     Compiled because the loops read setpoints at up to 500 Hz and numpy's per-operation
@@ -49,9 +49,9 @@ def _carry_forward(x, x_dot, x_ddot, dt):
 
 @njit(cache=True)
 def _carry_forward_jerk(x, x_dot, x_ddot, x_dddot, dt):
-    """(x, ẋ, ẍ) moved along a jerk too: :func:`_carry_forward`'s result plus the
+    """(x, ẋ, ẍ) moved along a jerk too: :func:`carry_forward`'s result plus the
     third-order terms (x⃛ dt³/6, x⃛ dt²/2, x⃛ dt), so a zero jerk changes no bit of it."""
-    x_new, x_dot_new = _carry_forward(x, x_dot, x_ddot, dt)
+    x_new, x_dot_new = carry_forward(x, x_dot, x_ddot, dt)
     return (
         x_new + x_dddot * (dt * dt * dt / 6.0),
         x_dot_new + 0.5 * x_dddot * dt * dt,
@@ -188,7 +188,7 @@ class TrajectorySetpoint:
         position, velocity, acceleration = _carry_forward_jerk(
             self.position, self.velocity, self.acceleration, self.jerk, dt
         )
-        joint_angles, joint_rates = _carry_forward(
+        joint_angles, joint_rates = carry_forward(
             self.joint_angles, self.joint_rates, self.joint_accelerations, dt
         )
         return TrajectorySetpoint(
@@ -223,7 +223,7 @@ class AttitudeSetpoint:
         """(Φ_d, Φ̇_d, Φ̈_d) at ``t_us``: the command as the outer loop shaped it, carried
         forward along its own derivatives between outer-loop updates."""
         dt = (t_us - self.t_us) * 1e-6
-        euler, rates = _carry_forward(self.euler, self.euler_rates, self.euler_accelerations, dt)
+        euler, rates = carry_forward(self.euler, self.euler_rates, self.euler_accelerations, dt)
         return euler, rates, self.euler_accelerations
 
 

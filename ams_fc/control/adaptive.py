@@ -11,13 +11,20 @@ AdaptiveAttitudeController.update(state, att_sp, setpoint, dt) -> WrenchSetpoint
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ams_common.vehicle import VehicleParams
 from ams_fc.control.command_filter import CommandFilter, CommandFilterConfig
-from ams_fc.control.inner_adaptive import InnerLoopConfig, NonlinearAdaptiveController
+from ams_fc.control.inner_adaptive import InnerLoopConfig, NonlinearAdaptiveController, law_step
 from ams_fc.control.input_transform import body_moments, collective_thrust
 from ams_fc.control.mrac import MracConfig, MracController
-from ams_fc.topics import AttitudeSetpoint, TrajectorySetpoint, VehicleState, WrenchSetpoint
+from ams_fc.topics import (
+    AttitudeSetpoint,
+    TrajectorySetpoint,
+    VehicleState,
+    WrenchSetpoint,
+    carry_forward,
+)
 
 __all__ = ["AdaptiveAttitudeController", "AdaptivePositionController"]
 
@@ -88,23 +95,44 @@ class AdaptiveAttitudeController:
     ) -> WrenchSetpoint:
         """``hold``: adaptation pauses — the mixer could not deliver the last command, or the
         vehicle is on the ground (the errors then measure the ground, not the model)."""
-        sp = sp.at(state.t_us)
-        euler_d, rates_d, accels_d = att_sp.euler_at(state.t_us)
-        alpha = np.concatenate([state.euler, state.joint_angles])
-        alpha_dot = np.concatenate([state.euler_rates, state.joint_rates])
-        out = self.law.update(
-            alpha,
-            alpha_dot,
-            np.concatenate([euler_d, sp.joint_angles]),
-            np.concatenate([rates_d, sp.joint_rates]),
-            np.concatenate([accels_d, sp.joint_accelerations]),
-            att_sp.acceleration,
-            dt,
-            adapt=not hold,
-        )
-        return WrenchSetpoint(
-            t_us=state.t_us,
-            thrust=collective_thrust(att_sp.force_world, state.euler, self._min_cos_tilt),
-            moments=body_moments(out.tau[0:3], state.euler),
-            joint_torques=out.tau[3:5],
-        )
+        law, t = self.law, state.t_us
+        thrust, moments, joint_torques, law.theta_hat, law.d_hat = _wrench_step(
+            state.euler, state.euler_rates, state.joint_angles, state.joint_rates,
+            att_sp.euler, att_sp.euler_rates, att_sp.euler_accelerations,
+            (t - att_sp.t_us) * 1e-6, att_sp.force_world, att_sp.acceleration,
+            sp.joint_angles, sp.joint_rates, sp.joint_accelerations, (t - sp.t_us) * 1e-6,
+            float(dt), not hold, law.theta_hat, law.d_hat, law.constants, self._min_cos_tilt,
+        )  # fmt: skip
+        return WrenchSetpoint(t, thrust, moments, joint_torques)
+
+
+@njit(cache=True)
+def _wrench_step(euler, euler_rates, joint_angles, joint_rates,
+                 euler_sp, euler_rates_sp, euler_accels_sp, att_age, force_world, p_ddot,
+                 joints_sp, joint_rates_sp, joint_accels_sp, sp_age,
+                 dt, adapt, theta_hat, d_hat, law, min_cos_tilt):  # fmt: skip
+    """The inner loop from the estimate to the wrench, compiled as one call (it runs at
+    500 Hz, and as Python around the law its array glue cost as much as the law itself):
+
+    - the attitude command carried to the estimate's time along its own derivatives
+      (``AttitudeSetpoint.euler_at``), the joints' setpoint likewise
+      (``TrajectorySetpoint.at``; at age 0 that is the setpoint itself);
+    - α = [Φ ζ], α_d = [Φ_d ζ_d] and their derivatives → the law, eqs. (36)–(40)
+      (:func:`~ams_fc.control.inner_adaptive.law_step`);
+    - τ → U₁ = u_z / R₃₃ and [U₂ U₃ U₄] = W⁻ᵀ τ_Φ, eq. (18) with errata 4.
+
+    ``att_age``, ``sp_age``: seconds from each setpoint's stamp to the estimate's. Returns
+    (U₁, moments (3,), joint torques (2,), θ̂⁺, d̂⁺).
+    """
+    euler_d, rates_d = carry_forward(euler_sp, euler_rates_sp, euler_accels_sp, att_age)
+    joints_d, joint_rates_d = carry_forward(joints_sp, joint_rates_sp, joint_accels_sp, sp_age)
+    tau, _, _, theta_hat, d_hat = law_step(
+        np.concatenate((euler, joint_angles)),
+        np.concatenate((euler_rates, joint_rates)),
+        np.concatenate((euler_d, joints_d)),
+        np.concatenate((rates_d, joint_rates_d)),
+        np.concatenate((euler_accels_sp, joint_accels_sp)),
+        p_ddot, dt, adapt, theta_hat, d_hat, law,
+    )  # fmt: skip
+    thrust = collective_thrust(force_world, euler, min_cos_tilt)
+    return thrust, body_moments(tau[0:3], euler), tau[3:5], theta_hat, d_hat

@@ -179,20 +179,25 @@ class LawConstants(NamedTuple):
     theta_lo: np.ndarray  # (8,) θ̂'s projection box
     theta_hi: np.ndarray  # (8,)
     estimate_disturbance: bool
+    coupling_feedforward: bool  # p̈_d enters Y' (else the 5-DOF model, p̈ = 0)
     geometry: np.ndarray  # rb.pack(nominal vehicle)
 
 
 @njit(cache=True)
-def _law_step(alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, adapt,
+def law_step(alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, adapt,
               theta_hat, d_hat, law):  # fmt: skip
     """Eqs. (36)–(40) as in the module docstring, with the constants ``law``
     (:class:`LawConstants`); returns (τ, s, α̃, θ̂⁺, d̂⁺).
 
     Compiled because it runs at 500 Hz on 5-vectors, where numpy's per-call overhead is
-    the whole cost. The operations and their order are numpy's (``@`` is the same BLAS
-    gemv, the norm is √(s·s) as ``np.linalg.norm`` computes it), so results are the same
-    to the last bit.
+    the whole cost; ``adaptive``'s compiled inner-loop step calls it. The operations and
+    their order are numpy's (``@`` is the same BLAS gemv, the norm is √(s·s) as
+    ``np.linalg.norm`` computes it), so results are the same to the last bit.
     """
+    p_coupled = np.zeros(3)  # p̈ of the model: the desired one, or 0 (the 5-DOF model)
+    if law.coupling_feedforward:
+        for i in range(3):
+            p_coupled[i] = p_ddot[i]
     err = alpha - alpha_d
     err[2] = _wrap(err[2])
     err_dot = alpha_dot - alpha_d_dot
@@ -205,7 +210,7 @@ def _law_step(alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, dt, 
     s = err_dot + v
     v_r = alpha_d_dot - v
     a_r = alpha_d_ddot - v_dot
-    Y = regressor(alpha, alpha_dot, v_r, a_r, p_ddot, law.geometry)
+    Y = regressor(alpha, alpha_dot, v_r, a_r, p_coupled, law.geometry)
     tau = Y @ theta_hat - law.K_D * s
     if law.joint_bandwidth > 0.0:  # K_D's joint block ω_ζ M̂_ζζ(ζ): M_ζζ depends on ζ alone
         q = np.zeros(8)
@@ -245,16 +250,16 @@ class NonlinearAdaptiveController:
         self._Gamma = np.array(c.Gamma)
         self._Gamma_d = np.array(c.Gamma_d)
         self._d_max = np.array(c.disturbance_max)
-        self._no_coupling = np.zeros(3)
         self.theta_nominal = theta_of(nominal)
         self._theta_lo = c.theta_min_ratio * self.theta_nominal
         self._theta_hi = c.theta_max_ratio * self.theta_nominal
         self._theta_lo[_AXIAL] = 0.0  # nominal 0 for thin rods: a box around 0 is [0, max]
         self._theta_hi[_AXIAL] = max(c.axial_inertia_max, self.theta_nominal[_AXIAL])
-        self._law = LawConstants(
+        self.constants = LawConstants(
             self._Lambda, self._rate_max, self._K_D, float(c.joint_bandwidth), self._Gamma,
             self._Gamma_d, self._d_max, float(c.sigma), self.theta_nominal, self._theta_lo,
-            self._theta_hi, bool(c.estimate_disturbance), self._geometry,
+            self._theta_hi, bool(c.estimate_disturbance), bool(c.coupling_feedforward),
+            self._geometry,
         )  # fmt: skip
         self.reset()
 
@@ -278,16 +283,15 @@ class NonlinearAdaptiveController:
         dt: float,
         adapt: bool = True,
     ) -> InnerLoopOutput:
-        """One control step; all vectors (5,) except p_ddot (3,), the desired p̈ in W.
+        """One control step; all vectors (5,) except p_ddot (3,), the desired p̈ in W (read
+        only with ``coupling_feedforward``).
 
         ``adapt=False`` freezes θ̂ and d̂ for this step: while the actuators saturate, the
         tracking error no longer measures a model error, and adapting on it winds the
         estimates up (the adaptive counterpart of integrator anti-windup).
         """
-        c = self.config
-        tau, s, err, self.theta_hat, self.d_hat = _law_step(
-            alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot,
-            p_ddot if c.coupling_feedforward else self._no_coupling, float(dt), bool(adapt),
-            self.theta_hat, self.d_hat, self._law,
+        tau, s, err, self.theta_hat, self.d_hat = law_step(
+            alpha, alpha_dot, alpha_d, alpha_d_dot, alpha_d_ddot, p_ddot, float(dt), bool(adapt),
+            self.theta_hat, self.d_hat, self.constants,
         )  # fmt: skip
         return InnerLoopOutput(tau=tau, s=s, error=err)

@@ -38,6 +38,7 @@ def limit_force(force_world: np.ndarray, min_lift: float, tilt_max: float) -> np
     return force
 
 
+@njit(cache=True)  # called from the compiled inner-loop step as well as from Python
 def collective_thrust(force_world: np.ndarray, euler: np.ndarray, min_cos_tilt: float) -> float:
     """U₁ = τ(3)/R₃₃ (≥ 0); R₃₃ = cos φ cos θ is floored at ``min_cos_tilt``."""
     r33 = max(np.cos(euler[0]) * np.cos(euler[1]), min_cos_tilt)
