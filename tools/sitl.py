@@ -68,12 +68,16 @@ _COMPILE_NOTE_S = 0.5  # compiling longer than this before a run is said beside 
 
 
 def setpoint(scenario: Scenario, t: float, vehicle: VehicleParams, t_us: int) -> TrajectorySetpoint:
-    """The offboard setpoint the ground script sends at scenario time t."""
+    """The offboard setpoint the ground script sends at scenario time t.
+
+    Its arrays are the message's own (new, writable), as a decoded setpoint's are: the
+    reference's may be shared read-only constants, and numba compiles each kernel that
+    reads a setpoint once more for read-only arrays."""
     r = scenario.reference(t, vehicle)
     return TrajectorySetpoint(
-        t_us=t_us, position=r.position, velocity=r.velocity, acceleration=r.acceleration,
-        yaw=r.yaw, joint_angles=r.joints, joint_rates=r.joint_rates,
-        joint_accelerations=r.joint_accelerations,
+        t_us=t_us, position=np.array(r.position), velocity=np.array(r.velocity),
+        acceleration=np.array(r.acceleration), yaw=r.yaw, joint_angles=np.array(r.joints),
+        joint_rates=np.array(r.joint_rates), joint_accelerations=np.array(r.joint_accelerations),
     )  # fmt: skip
 
 
