@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ams_common.typed_config import require, require_positive
 from ams_common.vehicle import RotorParams
@@ -78,8 +79,19 @@ class MotorLagCompensator:
         if not self.config.enabled:
             return omega_d
         y = self._y if self._y is not None else np.array(omega_d, dtype=np.float64)
-        a_m, a_f = self._a_m, self._a_f
-        out = ((1.0 - a_f) * omega_d + (a_f - a_m) * y) / (1.0 - a_m)
-        out = np.minimum(np.maximum(out, self._limits[0]), self._limits[1])
-        self._y = a_m * y + (1.0 - a_m) * out  # the motor model, on what is really sent
+        out, self._y = _lead_step(omega_d, y, self._a_m, self._a_f, *self._limits)
         return out
+
+
+@njit(cache=True)  # 500 Hz on 4-vectors: numpy's per-operation overhead was the whole cost
+def _lead_step(omega_d, y, a_m, a_f, lo, hi):
+    """(ω_cmd, y⁺): the sampled lead of the module docstring, clipped to [lo, hi], and the
+    motor model advanced on what is really sent."""
+    n = omega_d.shape[0]
+    out, y_next = np.empty(n), np.empty(n)
+    for i in range(n):
+        cmd = ((1.0 - a_f) * omega_d[i] + (a_f - a_m) * y[i]) / (1.0 - a_m)
+        cmd = min(max(cmd, lo), hi)
+        out[i] = cmd
+        y_next[i] = a_m * y[i] + (1.0 - a_m) * cmd
+    return out, y_next
