@@ -59,6 +59,17 @@ def _carry_forward_jerk(x, x_dot, x_ddot, x_dddot, dt):
     )
 
 
+@njit(cache=True)
+def _translation_references(x, x_dot, x_ddot, x_dddot, age, ahead):
+    """[x ẋ ẍ] (9,) carried ``age`` seconds (none at 0, as ``TrajectorySetpoint.at``),
+    and the same carried ``ahead`` seconds further."""
+    p, v, a = x.copy(), x_dot.copy(), x_ddot.copy()
+    if age != 0.0:
+        p, v, a = _carry_forward_jerk(p, v, a, x_dddot, age)
+    p1, v1, a1 = _carry_forward_jerk(p, v, a, x_dddot, ahead)
+    return np.concatenate((p, v, a)), np.concatenate((p1, v1, a1))
+
+
 class Topic(Generic[M]):
     """Latest-value channel. ``generation`` counts publications, so a reader can tell new
     data from the value it saw last time (``updated_since``). ``on_publish``, if set, sees
@@ -203,6 +214,14 @@ class TrajectorySetpoint:
             position_only=self.position_only,
             jerk=self.jerk,
         )
+
+    def translation_references(self, t_us: int, ahead_us: int) -> tuple[np.ndarray, np.ndarray]:
+        """r = [p, ṗ, p̈] (9,) of ``at(t_us)`` and of ``at(t_us).at(t_us + ahead_us)``, in one
+        compiled call: the outer loop's reference now and one of its steps ahead."""
+        return _translation_references(
+            self.position, self.velocity, self.acceleration, self.jerk,
+            (t_us - self.t_us) * 1e-6, ahead_us * 1e-6,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)

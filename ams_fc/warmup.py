@@ -47,7 +47,9 @@ def warm_up(vehicle: VehicleParams, config: FirmwareConfig, external_state: bool
         fw.push(ImuMeasurement(t, zero3, specific_force))
         if k % 10 == 0:
             fw.push(PoseMeasurement(t, position, pose.quaternion))
-            fw.push(dataclasses.replace(hover, t_us=t), t)
+            # stamped a step before it arrives, as a ground link's are: the tasks that read it
+            # carry it along its derivatives (TrajectorySetpoint.at), as in flight
+            fw.push(dataclasses.replace(hover, t_us=t - _DT_US), t)
         if k % 2 == 0:
             fw.push(EncoderMeasurement(t, zero2))
         fw.advance_to(t)

@@ -28,6 +28,38 @@ config = PlantConfig()
 print(json.dumps({"compile_s": warm_kernels(config.vehicle, FirmwareConfig(), config)}))
 """
 
+# An in-process flight in a fresh process: how many kernel specializations were loaded
+# (or compiled) between the runner's warm-up and the loop's last step.
+_LOADED_IN_LOOP = """
+import json
+from numba.core.registry import CPUDispatcher
+import tools.sitl as sitl
+from tools.run_spec import RunSpec
+
+def specializations():
+    seen = {}
+    for module in list(__import__("sys").modules.values()):
+        for value in list(vars(module).values()) if module else ():
+            if isinstance(value, CPUDispatcher):
+                seen[value.py_func.__module__ + "." + value.__name__] = len(value.overloads)
+    return seen
+
+marks = {}
+warm = sitl.warm_kernels
+def warm_then_mark(*args):
+    spent = warm(*args)
+    marks["before"] = specializations()
+    return spent
+def observe(firmware, plant):
+    if plant.t_us >= END_US and "after" not in marks:
+        marks["after"] = specializations()
+sitl.warm_kernels = warm_then_mark
+END_US = 5_900_000
+sitl.run_inproc(RunSpec("I", "firmware", -0.2, duration=6.0), observer=observe)
+before, after = marks["before"], marks["after"]
+print(json.dumps({k: n - before.get(k, 0) for k, n in after.items() if n != before.get(k, 0)}))
+"""
+
 
 def _dispatchers() -> dict[str, CPUDispatcher]:
     found = {}
@@ -58,6 +90,19 @@ def test_a_second_process_loads_every_kernel_from_the_cache() -> None:
         runs.append(json.loads(run.stdout.splitlines()[-1])["compile_s"])
     print(f"numba compilation: first process {runs[0]:.2f} s, second {runs[1]:.2f} s")
     assert runs[1] == 0.0
+
+
+def test_an_in_process_flight_loads_no_kernel_after_the_runners_warm_up() -> None:
+    """The warm-up reaches every kernel the flight's loop calls, with the loop's argument
+    types: a kernel first called in the loop would be loaded from the cache (≈ 0.1 s
+    each) inside the timed loop — in the real-time factor, and, on a real-time clock, a
+    stall of the task that calls it (ams_fc/warmup.py)."""
+    run = subprocess.run(
+        [sys.executable, "-c", _LOADED_IN_LOOP], capture_output=True, text=True, timeout=1800
+    )
+    assert run.returncode == 0, run.stderr
+    loaded = json.loads(run.stdout.splitlines()[-1])
+    assert loaded == {}, f"kernels first loaded inside the loop: {loaded}"
 
 
 def test_the_kernels_compile_at_o1_unless_numba_opt_says_otherwise() -> None:

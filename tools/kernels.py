@@ -18,6 +18,7 @@ from numba.core.event import install_timer
 
 from ams_common.vehicle import VehicleParams
 from ams_fc.firmware import FirmwareConfig
+from ams_fc.topics import AttitudeSetpoint
 from ams_fc.warmup import warm_up
 from sim_plant.commands import RotorCommand
 from sim_plant.config import PlantConfig
@@ -47,4 +48,7 @@ def warm_kernels(nominal: VehicleParams, firmware: FirmwareConfig, plant: PlantC
         scratch = Plant(plant)
         scratch.reset(PlantState.landed(plant))
         scratch.step(RotorCommand(np.zeros(4), np.zeros(2)))
+        # the runners' own per-step read of the attitude command, for the scoring
+        zero = np.zeros(3)
+        AttitudeSetpoint(0, zero, zero, 0.0).euler_at(1)
     return spent[0] if spent else 0.0

@@ -52,11 +52,9 @@ class AdaptivePositionController:
         level: with the feet carrying the weight the force u shrinks toward zero, and the
         direction of a small u (the attitude it asks for) is noise that would rock the
         vehicle and throw the arm (PX4 zeroes the horizontal thrust at ground contact)."""
-        sp = sp.at(state.t_us)
+        # r now and one reference-model step ahead
+        r, r_next = sp.translation_references(state.t_us, round(self.mrac.dt * 1e6))
         X = np.concatenate([state.position, state.velocity])
-        r = np.concatenate([sp.position, sp.velocity, sp.acceleration])
-        ahead = sp.at(state.t_us + round(self.mrac.dt * 1e6))  # one reference-model step
-        r_next = np.concatenate([ahead.position, ahead.velocity, ahead.acceleration])
         out = self.mrac.update(
             X, r, sp.yaw, yaw_now=float(state.euler[2]), adapt=not hold, r_next=r_next
         )

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
 from ams_common.typed_config import require_positive
@@ -59,10 +60,10 @@ class CommandFilter:
         block[0:2, 0:2] = A
         block[0:2, 2] = B
         phi = expm(block * dt)
-        self._Ad = phi[0:2, 0:2]
-        self._Bd = phi[0:2, 2]
-        self._A = A
-        self._B = B
+        self._Ad = np.ascontiguousarray(phi[0:2, 0:2])
+        self._Bd = np.ascontiguousarray(phi[0:2, 2])
+        self._A1 = A[1].copy()  # the rate's row: ẍ_f = A₁ x + B₁ α_d
+        self._B1 = float(B[1])
         self._x = np.zeros((2, n))  # rows: value, rate
         self._initialized = False
 
@@ -79,6 +80,15 @@ class CommandFilter:
         """Advance one step towards ``command``; returns (α_d, α̇_d, α̈_d), each (n,)."""
         if not self._initialized:
             self.reset(command)
-        self._x = self._Ad @ self._x + np.outer(self._Bd, command)
-        accel = self._A[1] @ self._x + self._B[1] * command
-        return self._x[0].copy(), self._x[1].copy(), accel
+        self._x, value, rate, accel = _step(
+            self._x, self._Ad, self._Bd, self._A1, self._B1, command
+        )
+        return value, rate, accel
+
+
+@njit(cache=True)  # 100 Hz in the outer loop: numpy's per-call overhead was the cost
+def _step(x, Ad, Bd, A1, B1, command):
+    """x⁺ = A_d x + B_d α_dᵀ (the exact ZOH) and ẍ_f = A₁ x⁺ + B₁ α_d; returns
+    (x⁺, x_f, ẋ_f, ẍ_f)."""
+    x = Ad @ x + np.outer(Bd, command)
+    return x, x[0].copy(), x[1].copy(), A1 @ x + B1 * command

@@ -19,6 +19,7 @@ from ams_common import rigid_body as rb
 __all__ = ["body_moments", "collective_thrust", "limit_force"]
 
 
+@njit(cache=True)  # called from the compiled MRAC step as well as from Python
 def limit_force(force_world: np.ndarray, min_lift: float, tilt_max: float) -> np.ndarray:
     """The world force a multicopter can point its thrust along, vertical first (PX4's
     ``ControlMath`` order): the lift floored at ``min_lift`` (N, [MPC_THR_MIN]) so that the
@@ -34,7 +35,9 @@ def limit_force(force_world: np.ndarray, min_lift: float, tilt_max: float) -> np
     horizontal = float(np.hypot(force[0], force[1]))
     limit = force[2] * np.tan(tilt_max)
     if horizontal > limit:
-        force[0:2] *= limit / horizontal
+        scale = limit / horizontal
+        force[0] *= scale
+        force[1] *= scale
     return force
 
 

@@ -175,9 +175,14 @@ def desired_attitude(
     u: np.ndarray, yaw: float, method: Literal["exact", "small_angle"], max_tilt: float
 ) -> np.ndarray:
     """[φ_d θ_d ψ*] that point the thrust along u (eq. (33) or its exact inversion)."""
+    return _desired_attitude(u, yaw, method == "small_angle", max_tilt)
+
+
+@njit(cache=True)
+def _desired_attitude(u, yaw, small_angle, max_tilt):
     cp, sp = np.cos(yaw), np.sin(yaw)
-    norm = max(math.sqrt(u.dot(u)), 1e-6)  # np.linalg.norm's own formula
-    if method == "small_angle":
+    norm = max(math.sqrt(np.dot(u, u)), 1e-6)  # np.linalg.norm's own formula
+    if small_angle:
         # eq. (33): [θ_d, φ_d] = (1/U₁) [[cψ, sψ], [sψ, −cψ]] [u₁, u₂], U₁ = ‖u‖
         theta = (cp * u[0] + sp * u[1]) / norm
         phi = (sp * u[0] - cp * u[1]) / norm
@@ -190,6 +195,7 @@ def desired_attitude(
     return np.array([_clip(phi, max_tilt), _clip(theta, max_tilt), yaw])
 
 
+@njit(cache=True)
 def _clip(x: float, limit: float) -> float:
     """np.clip(x, −limit, limit) for a scalar (NaN stays NaN), without its ~5 µs of overhead."""
     return min(max(x, -limit), limit)
@@ -215,6 +221,10 @@ class MracKernelConstants(NamedTuple):
     D_hi: np.ndarray
     gammas: tuple[float, float, float]  # Γ_x, Γ_r, Γ_d
     sigmas: tuple[float, float, float]  # σ_x, σ_r, σ_D
+    leak_to_nominal: bool  # the leakage's target: the nominal design (else zero, as printed)
+    min_lift: float  # N, the force's vertical floor (input_transform.limit_force)
+    max_tilt: float  # rad
+    small_angle: bool  # eq. (33) as printed (else its exact inversion)
 
 
 class MracController:
@@ -227,12 +237,10 @@ class MracController:
         self.design = d = MracDesign.build(nominal_mass, c)
         self.dt = dt
         self._gravity_comp = np.array([0.0, 0.0, nominal_mass * g])
-        self._min_lift = c.min_lift * nominal_mass * g
         self._PG = d.P @ d.G_n  # (6, 3)
         Ad, Bd, Bd1 = first_order_hold(d.F_m, d.G_m, dt)
         self._K_x_radius = c.gain_radius * (np.abs(d.K_x) + c.gain_floor)
         self._K_r_radius = c.gain_radius * (np.abs(d.K_r) + c.gain_floor)
-        self._max_tilt = np.deg2rad(c.max_tilt_deg)
         lim = c.disturbance_max
         self._kernel_constants = MracKernelConstants(
             F_m_v=d.F_m[3:6].copy(), G_m_v=d.G_m[3:6].copy(), PG=self._PG,
@@ -244,6 +252,8 @@ class MracController:
             D_lo=self._gravity_comp - lim, D_hi=self._gravity_comp + lim,
             gammas=(float(c.Gamma_x), float(c.Gamma_r), float(c.Gamma_d)),
             sigmas=(float(c.sigma_x), float(c.sigma_r), float(c.sigma_D)),
+            leak_to_nominal=c.leak_to == "nominal", min_lift=float(c.min_lift * nominal_mass * g),
+            max_tilt=float(np.deg2rad(c.max_tilt_deg)), small_angle=c.attitude == "small_angle",
         )  # fmt: skip
         self.reset()
 
@@ -277,25 +287,35 @@ class MracController:
         tilt the thrust the wrong way — up to backwards at 180°. ``adapt=False`` holds the
         estimates (the reference model still runs).
         """
-        c = self.config
         if self.X_m is None:
             self.X_m = X.copy()
-        u, accel_ref, e, K_x, K_r, D, self.X_m = _mrac_step(
-            X, r, r if r_next is None else r_next, self.X_m, self.K_x_hat, self.K_r_hat,
-            self.D_hat, self._kernel_constants,
-            c.leak_to == "nominal", bool(adapt), self.dt,
+        u, euler_d, accel_ref, e, self.K_x_hat, self.K_r_hat, self.D_hat, self.X_m = _mrac_update(
+            X, r, r if r_next is None else r_next, float(yaw),
+            float(yaw if yaw_now is None else yaw_now), self.X_m, self.K_x_hat, self.K_r_hat,
+            self.D_hat, self._kernel_constants, bool(adapt), self.dt,
         )  # fmt: skip
-        self.K_x_hat, self.K_r_hat, self.D_hat = K_x, K_r, D
-        u = limit_force(u, self._min_lift, self._max_tilt)
-        euler_d = desired_attitude(
-            u, yaw if yaw_now is None else yaw_now, c.attitude, self._max_tilt
-        )
-        euler_d[2] = yaw
         return MracOutput(force=u, euler_d=euler_d, accel_ref=accel_ref, error=e)
 
 
 @njit(cache=True)
-def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, c, leak_to_nominal, adapt, dt):
+def _mrac_update(X, r, r_next, yaw, yaw_now, X_m, K_x_hat, K_r_hat, D_hat, c, adapt, dt):
+    """One step of :meth:`MracController.update`, compiled as one call (its Python around
+    the step's kernel cost as much as the step): eqs. (28)–(31) and the reference model
+    (:func:`_mrac_step`), the force limited to what the thrust can point along
+    (``limit_force``), the attitude that points it (eq. (33), errata 7) solved at the
+    current yaw, and ψ* as the commanded yaw. Returns (u, [φ_d θ_d ψ*], the reference
+    acceleration, e, K̂_x⁺, K̂_r⁺, D̂⁺, X_m⁺)."""
+    u, accel_ref, e, K_x, K_r, D, X_m = _mrac_step(
+        X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, c, adapt, dt
+    )
+    u = limit_force(u, c.min_lift, c.max_tilt)
+    euler_d = _desired_attitude(u, yaw_now, c.small_angle, c.max_tilt)
+    euler_d[2] = yaw
+    return u, euler_d, accel_ref, e, K_x, K_r, D, X_m
+
+
+@njit(cache=True)
+def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, c, adapt, dt):
     """Eqs. (28)–(31) with the projection, and one step of the reference model (26) with r
     going linearly to ``r_next`` over the step (exact for a ramp); returns
     (u, the reference acceleration, e, K̂_x⁺, K̂_r⁺, D̂⁺, X_m⁺) (the estimates unchanged
@@ -312,7 +332,7 @@ def _mrac_step(X, r, r_next, X_m, K_x_hat, K_r_hat, D_hat, c, leak_to_nominal, a
         ePG = e @ c.PG  # eᵀ P G_n, (3,)
         en = np.sqrt(np.dot(e, e))
         # the leakage's target: the nominal design, or zero as printed
-        if leak_to_nominal:
+        if c.leak_to_nominal:
             a_x, a_r, a_d = c.K_x0, c.K_r0, c.D0
         else:
             a_x, a_r, a_d = np.zeros_like(c.K_x0), np.zeros_like(c.K_r0), np.zeros_like(c.D0)
