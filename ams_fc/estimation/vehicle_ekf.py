@@ -113,6 +113,20 @@ def _propagate(q, R0, p, v, b_g, b_a, gyro0, accel0, gyro1, accel1, dt, g, F, P,
     return q1, R1, v1, p1
 
 
+@njit(cache=True)
+def _inject(p, v, q, b_g, b_a, dx, P):
+    """The injection and reset of :meth:`VehicleEkf._inject_and_reset`, compiled (it follows
+    every accepted update, 100–150 times a second): returns (p, v, q, R(q), b_g, b_a) ⊕ δx
+    and P ← G P Gᵀ, symmetrized."""
+    q1 = quat_normalize(quat_multiply(q, quat_exp(dx[6], dx[7], dx[8])))
+    G = np.eye(3) - 0.5 * skew((dx[6], dx[7], dx[8]))
+    P1 = P.copy()
+    P1[ATT, :] = G @ np.ascontiguousarray(P1[ATT, :])
+    P1[:, ATT] = np.ascontiguousarray(P1[:, ATT]) @ G.T
+    return (p + dx[POS], v + dx[VEL], q1, quat_to_rotation(q1), b_g + dx[BG], b_a + dx[BA],
+            0.5 * (P1 + P1.T))  # fmt: skip
+
+
 class VehicleEkf:
     """The vehicle filter. ``kf`` is the filterpy filter of δx (``kf.x``, ``kf.P``); the
     nominal state is ``p``, ``v``, ``q``, ``b_g``, ``b_a``. One ``predict`` per IMU sample,
@@ -318,19 +332,9 @@ class VehicleEkf:
     def _inject_and_reset(self) -> None:
         """Nominal ← nominal ⊕ δx; δx ← 0; P ← G P Gᵀ with G = blkdiag(I, I, I − ½[δθ]×, I, I)
         (Solà 2017 eqs. (282)–(287): the attitude error is re-expressed about the new q)."""
-        dx = self.kf.x
-        self.p = self.p + dx[POS]
-        self.v = self.v + dx[VEL]
-        self.b_g = self.b_g + dx[BG]
-        self.b_a = self.b_a + dx[BA]
-        dtheta = dx[ATT].tolist()
-        self.q = quat_normalize(quat_multiply(self.q, quat_exp(*dtheta)))
-        self.R = quat_to_rotation(self.q)
-        G = _I3 - 0.5 * skew(dtheta)
-        P = self.kf.P
-        P[ATT, :] = G @ P[ATT, :]
-        P[:, ATT] = P[:, ATT] @ G.T
-        self.kf.P = 0.5 * (P + P.T)
+        self.p, self.v, self.q, self.R, self.b_g, self.b_a, self.kf.P = _inject(
+            self.p, self.v, self.q, self.b_g, self.b_a, self.kf.x, self.kf.P
+        )
         self.kf.x = np.zeros(DIM_X)
 
     # -- consistency -----------------------------------------------------------------------
