@@ -329,3 +329,112 @@ def test_both_stacks_satisfy_the_controller_contracts_with_the_same_signatures(c
         for name in ("reset", "update"):
             want = list(inspect.signature(getattr(proto, name)).parameters)[1:]
             assert list(inspect.signature(getattr(obj, name)).parameters) == want, (obj, name)
+
+
+# -- the compiled loop steps against their readable parts (docs/performance.md) -------------
+def _setpoints(rng: np.random.Generator, t_state: int, t_sp: int, t_att: int):
+    from ams_fc.topics import AttitudeSetpoint, TrajectorySetpoint, VehicleState
+
+    v3, v2 = (lambda s=1.0: rng.normal(0.0, s, 3)), (lambda s=1.0: rng.normal(0.0, s, 2))
+    state = VehicleState(
+        t_us=t_state, position=v3(), velocity=v3(), euler=v3(0.2), euler_rates=v3(0.5),
+        omega_body=v3(0.5), joint_angles=v2(0.5), joint_rates=v2(),
+    )  # fmt: skip
+    sp = TrajectorySetpoint(
+        t_us=t_sp, position=v3(), velocity=v3(), acceleration=v3(), yaw=float(rng.normal()),
+        joint_angles=v2(0.5), joint_rates=v2(), joint_accelerations=v2(), jerk=v3(),
+    )  # fmt: skip
+    force = np.array([*rng.normal(0.0, 3.0, 2), VEHICLE.total_mass * VEHICLE.g])
+    att = AttitudeSetpoint(
+        t_us=t_att, euler=v3(0.2), force_world=force, thrust=float(force[2]),
+        acceleration=v3(), euler_rates=v3(0.5), euler_accelerations=v3(),
+    )  # fmt: skip
+    return state, sp, att
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0, 1_000, 8_000]),
+       st.sampled_from([0, 2_000, 20_000]), st.booleans(), st.booleans())  # fmt: skip
+def test_the_compiled_inner_step_is_the_composition_of_its_parts(
+    seed, sp_age_us, att_age_us, hold, coupling
+):
+    """AdaptiveAttitudeController.update (one kernel) equals, to the bit, the readable
+    chain: the setpoints carried (``at``, ``euler_at``), α and α_d assembled, the law of
+    NonlinearAdaptiveController.update, then eq. (18): collective_thrust and body_moments."""
+    import dataclasses
+
+    from ams_fc.control.adaptive import AdaptiveAttitudeController
+
+    state, sp, att = _setpoints(np.random.default_rng(seed), 100_000,
+                                100_000 - sp_age_us, 100_000 - att_age_us)  # fmt: skip
+    config = dataclasses.replace(InnerLoopConfig(), coupling_feedforward=coupling)
+    compiled = AdaptiveAttitudeController(VEHICLE, config)
+    law = NonlinearAdaptiveController(VEHICLE, config)
+    for _ in range(3):  # the estimates carried from step to step too
+        wrench = compiled.update(state, att, sp, 0.002, hold)
+        carried = sp.at(state.t_us)
+        euler_d, rates_d, accels_d = att.euler_at(state.t_us)
+        out = law.update(
+            np.concatenate([state.euler, state.joint_angles]),
+            np.concatenate([state.euler_rates, state.joint_rates]),
+            np.concatenate([euler_d, carried.joint_angles]),
+            np.concatenate([rates_d, carried.joint_rates]),
+            np.concatenate([accels_d, carried.joint_accelerations]),
+            att.acceleration, 0.002, adapt=not hold,
+        )  # fmt: skip
+        assert wrench.t_us == state.t_us
+        assert wrench.thrust == collective_thrust(att.force_world, state.euler, np.cos(np.pi / 3))
+        np.testing.assert_array_equal(wrench.moments, body_moments(out.tau[0:3], state.euler))
+        np.testing.assert_array_equal(wrench.joint_torques, out.tau[3:5])
+        np.testing.assert_array_equal(compiled.law.theta_hat, law.theta_hat)
+        np.testing.assert_array_equal(compiled.law.d_hat, law.d_hat)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0, 3_000, 10_000]),
+       st.sampled_from([2_000, 10_000]))  # fmt: skip
+def test_the_outer_references_are_the_carried_setpoints(seed, age_us, ahead_us):
+    """TrajectorySetpoint.translation_references(t, ahead) is, to the bit, [p ṗ p̈] of
+    ``at(t)`` and of ``at(t).at(t + ahead)`` (at age 0 the setpoint itself)."""
+    state, sp, _ = _setpoints(np.random.default_rng(seed), 50_000, 50_000 - age_us, 0)
+    r, r_next = sp.translation_references(state.t_us, ahead_us)
+    now = sp.at(state.t_us)
+    ahead = now.at(state.t_us + ahead_us)
+    np.testing.assert_array_equal(r, np.concatenate([now.position, now.velocity, now.acceleration]))
+    np.testing.assert_array_equal(
+        r_next, np.concatenate([ahead.position, ahead.velocity, ahead.acceleration])
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from(["exact", "small_angle"]))
+def test_the_compiled_mrac_update_is_the_step_then_the_limit_then_the_attitude(
+    seed, adapt, attitude
+):
+    """MracController.update (one kernel) equals the step's own outputs passed through
+    limit_force and desired_attitude at the current yaw, with ψ* as the commanded yaw."""
+    import dataclasses
+
+    from ams_fc.control.mrac import _mrac_step
+
+    rng = np.random.default_rng(seed)
+    config = dataclasses.replace(MracConfig(), attitude=attitude)
+    mrac = MracController(MASS, 9.81, 0.01, config)
+    X, r, r_next = rng.normal(0, 1, 6), rng.normal(0, 1, 9), rng.normal(0, 1, 9)
+    yaw, yaw_now = float(rng.normal()), float(rng.normal())
+    mrac.X_m = X + rng.normal(0, 0.1, 6)
+    before = (mrac.X_m.copy(), mrac.K_x_hat.copy(), mrac.K_r_hat.copy(), mrac.D_hat.copy())
+    out = mrac.update(X, r, yaw, yaw_now=yaw_now, adapt=adapt, r_next=r_next)
+    u, accel_ref, e, K_x, K_r, D, X_m = _mrac_step(
+        X, r, r_next, before[0], *before[1:], mrac._kernel_constants, adapt, 0.01
+    )
+    c = mrac._kernel_constants
+    limited = limit_force(u, c.min_lift, c.max_tilt)
+    euler_d = desired_attitude(limited, yaw_now, attitude, c.max_tilt)
+    euler_d[2] = yaw
+    np.testing.assert_array_equal(out.force, limited)
+    np.testing.assert_array_equal(out.euler_d, euler_d)
+    np.testing.assert_array_equal(out.accel_ref, accel_ref)
+    np.testing.assert_array_equal(out.error, e)
+    for got, want in ((mrac.K_x_hat, K_x), (mrac.K_r_hat, K_r), (mrac.D_hat, D), (mrac.X_m, X_m)):
+        np.testing.assert_array_equal(got, want)
