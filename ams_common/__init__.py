@@ -1,6 +1,12 @@
 """What every package of the project shares: rigid-body math, rotations, configuration,
 logs, the command-line base — and the optimization level of its numba kernels.
 
+Two numba settings are made here, through numba's environment variables and before any
+of the project's kernels is defined (every package imports this one first): the
+optimization level, below, and the cache locator of :mod:`ams_common.kernel_cache` (a
+kernel's cache entry goes stale when any kernel file of the project changes, not only its
+own file). numba itself is not imported here.
+
 numba compiles with LLVM at ``-O3`` by default, plus a second optimization pipeline at that
 level. This project's kernels are small loops over 3- to 8-vectors whose cost is the
 allocation of small arrays, not arithmetic LLVM could speed up: at ``-O1`` they run as fast
@@ -20,10 +26,20 @@ import sys
 
 #: numba's LLVM optimization level for the project's kernels, unless NUMBA_OPT is set.
 NUMBA_OPT = "1"
+#: numba's cache locator for the project's kernels (ams_common.kernel_cache), unless set.
+NUMBA_CACHE_LOCATOR_CLASSES = "ams_common.kernel_cache.ProjectKernelLocator"
 
-if "NUMBA_OPT" not in os.environ:
-    os.environ["NUMBA_OPT"] = NUMBA_OPT
-    if "numba" in sys.modules:  # imported before this package: re-read its environment
+
+def _numba_defaults() -> None:
+    """Each of the two settings above into the environment, unless the user set it."""
+    defaults = {"NUMBA_OPT": NUMBA_OPT, "NUMBA_CACHE_LOCATOR_CLASSES": NUMBA_CACHE_LOCATOR_CLASSES}
+    unset = [name for name in defaults if name not in os.environ]
+    for name in unset:
+        os.environ[name] = defaults[name]
+    if unset and "numba" in sys.modules:  # imported before this package: re-read them
         from numba.core import config
 
         config.reload_config()
+
+
+_numba_defaults()

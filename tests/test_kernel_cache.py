@@ -126,3 +126,74 @@ def test_precompile_refuses_an_unknown_part_in_one_line() -> None:
     )  # fmt: skip
     assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
     assert "invalid choice: 'everything'" in run.stderr
+
+
+# Two kernels of a throwaway package, the caller compiled with the callee linked into it,
+# flown by a process whose project (ams_common.kernel_cache) is that package or nothing.
+_CALLEE = "from numba import njit\n\n@njit(cache=True)\ndef value():\n    return {}\n"
+_CALLER = (
+    "from numba import njit\nfrom kpkg.callee import value\n\n"
+    "@njit(cache=True)\ndef twice():\n    return 2.0 * value()\n"
+)
+_FLY_CALLER = """
+import sys
+from pathlib import Path
+import ams_common.kernel_cache as kc
+kc._ROOT, kc.PACKAGES = Path(sys.argv[1]), tuple(sys.argv[2:])
+sys.path.insert(0, sys.argv[1])
+from kpkg.caller import twice
+print(twice())
+"""
+
+
+def _caller_after_editing_the_callee(root, project: tuple[str, ...]) -> tuple[float, float]:
+    package = root / "kpkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "caller.py").write_text(_CALLER)
+    results = []
+    for value in ("1.0", "25.0"):  # the edit changes the file's size too
+        (package / "callee.py").write_text(_CALLEE.format(value))
+        run = subprocess.run(
+            [sys.executable, "-c", _FLY_CALLER, str(root), *project],
+            capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        results.append(float(run.stdout.split()[-1]))
+    return results[0], results[1]
+
+
+def test_editing_a_kernel_recompiles_the_kernels_that_call_it(tmp_path) -> None:
+    """numba alone stamps a cached kernel with its own file: the caller of an edited callee
+    loads its old machine code (the first case shows it, so the test knows the trap is
+    real); with the project's stamp (ams_common.kernel_cache) it recompiles."""
+    (tmp_path / "plain").mkdir()
+    (tmp_path / "project").mkdir()
+    assert _caller_after_editing_the_callee(tmp_path / "plain", ()) == (2.0, 2.0)  # stale
+    assert _caller_after_editing_the_callee(tmp_path / "project", ("kpkg",)) == (2.0, 50.0)
+
+
+def test_the_kernel_digest_follows_kernel_files_only(tmp_path) -> None:
+    from ams_common.kernel_cache import kernel_sources_digest
+
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "k.py").write_text(_CALLEE.format("1.0"))
+    (package / "plain.py").write_text("X = 1\n")
+    before = kernel_sources_digest(tmp_path, ("pkg",))
+    (package / "plain.py").write_text("X = 2\n")
+    assert kernel_sources_digest(tmp_path, ("pkg",)) == before  # no kernel in it
+    (package / "k.py").write_text(_CALLEE.format("2.0"))
+    assert kernel_sources_digest(tmp_path, ("pkg",)) != before
+
+
+def test_every_kernel_of_the_tree_carries_the_project_stamp() -> None:
+    from ams_common.kernel_cache import ProjectKernelLocator
+
+    kernels = _dispatchers()
+    other = [
+        n
+        for n, d in kernels.items()
+        if not isinstance(d._cache._impl.locator, ProjectKernelLocator)
+    ]
+    assert not other, f"kernels cached without the project's stamp: {other}"
