@@ -32,14 +32,15 @@ print(json.dumps({"compile_s": warm_kernels(config.vehicle, FirmwareConfig(), co
 # (or compiled) between the runner's warm-up and the loop's last step.
 _LOADED_IN_LOOP = """
 import json
+import sys
 from numba.core.registry import CPUDispatcher
 import tools.sitl as sitl
 from tools.run_spec import RunSpec
 
 def specializations():
     seen = {}
-    for module in list(__import__("sys").modules.values()):
-        for value in list(vars(module).values()) if module else ():
+    for module in [m for m in list(sys.modules.values()) if m is not None]:
+        for value in list(vars(module).values()):
             if isinstance(value, CPUDispatcher):
                 seen[value.py_func.__module__ + "." + value.__name__] = len(value.overloads)
     return seen
