@@ -21,7 +21,10 @@ other function numba caches gets numba's own locator, unwrapped.
 numba takes the locator from ``NUMBA_CACHE_LOCATOR_CLASSES`` (numba ≥ 0.62), which
 ``ams_common`` sets on import unless the user did — without importing numba, so that
 what does not compile (``ams-fc --help``) does not load it — and every package of the
-project imports ``ams_common`` before it defines a kernel.
+project imports ``ams_common`` before it defines a kernel. Like ``NUMBA_OPT`` the variable
+is inherited by the processes a runner starts (``ams-fc``, ``ams-plant``: they import this
+package anyway); a foreign Python child that caches numba functions must be able to
+import ``ams_common`` too, or be started without the variable.
 """
 
 from __future__ import annotations
