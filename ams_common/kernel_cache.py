@@ -12,11 +12,12 @@ controllers and the vehicle model that is a wrong result, not a slow one.
 So the project's kernels get a locator that wraps the one numba would choose (the
 package's ``__pycache__``, ``NUMBA_CACHE_DIR``, the per-user cache) and adds to its stamp a
 digest of the contents of every ``.py`` file of the project's packages that defines
-kernels (``njit`` or ``register_jitable`` in its text). Any edit to such a file makes every
-cached kernel of the project stale, and each recompiles on its next call — conservative
-(about a minute of CPU for the whole tree; ``python -m tools.precompile`` pays it up
-front), never wrong. A process reads the files once, at its first kernel definition; any
-other function numba caches gets numba's own locator, unwrapped.
+kernels (decorates a function with numba's ``njit`` or ``register_jitable``; this file
+does not). Any edit to such a file makes every cached kernel of the project stale, and
+each recompiles on its next call: conservative (about a minute of CPU for the whole
+tree, which ``python -m tools.precompile`` pays up front), never wrong. A process reads
+the files once, at its first kernel definition; any other function numba caches gets
+numba's own locator, unwrapped.
 
 numba takes the locator from ``NUMBA_CACHE_LOCATOR_CLASSES`` (numba ≥ 0.62), which
 ``ams_common`` sets on import unless the user did — without importing numba, so that
@@ -40,7 +41,8 @@ __all__ = ["PACKAGES", "ProjectKernelLocator", "kernel_sources_digest"]
 #: The project's packages (siblings of this one, in the checkout or in site-packages).
 PACKAGES = ("ams_common", "ams_fc", "mavlink_bridge", "sim_plant", "tools")
 _ROOT = Path(__file__).resolve().parent.parent
-_MARKERS = (b"njit", b"register_jitable")
+# every kernel of the tree is a decorated function (spelt so that this file has no marker)
+_MARKERS = tuple(b"@" + name for name in (b"njit", b"register_jitable"))
 
 
 def _defines_kernels(path: Path) -> bool:
