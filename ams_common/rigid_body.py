@@ -86,12 +86,20 @@ def cross(a, b):
 @njit(cache=True)
 def mv(A, x):
     """A @ x for small dense A (same dtype as x); numba's `@` calls BLAS, slow at this size."""
+    out = np.empty(A.shape[0], A.dtype)
+    mv_into(A, x, out)
+    return out
+
+
+@njit(cache=True)
+def mv_into(A, x, out):
+    """out ← A x, :func:`mv` without the allocation (a caller forming many products into
+    scratch arrays: the inner loop's regressor)."""
     n, k = A.shape
-    out = np.zeros(n, A.dtype)
     for i in range(n):
+        out[i] = 0.0
         for j in range(k):
             out[i] += A[i, j] * x[j]
-    return out
 
 
 @njit(cache=True)

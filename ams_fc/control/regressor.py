@@ -44,22 +44,11 @@ def theta_of(vehicle: VehicleParams) -> np.ndarray:
 
 
 @njit(cache=True)
-def _mv_into(A, x, out):
-    """out ← A x for any (n, k) A, summed in ``rigid_body.mv``'s order (so to its bits)
-    without allocating: the regressor forms some forty of these products per call."""
-    for i in range(A.shape[0]):
-        acc = 0.0
-        for j in range(A.shape[1]):
-            acc += A[i, j] * x[j]
-        out[i] = acc
-
-
-@njit(cache=True)
 def _add_gyro_polarized(B, w1, w2, Bw1, Bw2, out):
     """out += ¼ [ω₁ × B ω₁ − ω₂ × B ω₂]: the gyroscopic term's bilinear part (module doc);
     Bw1, Bw2 (3,) are scratch."""
-    _mv_into(B, w1, Bw1)
-    _mv_into(B, w2, Bw2)
+    rb.mv_into(B, w1, Bw1)
+    rb.mv_into(B, w2, Bw2)
     for i in range(3):
         a, b = (i + 1) % 3, (i + 2) % 3  # (w × v)_i = w_a v_b − w_b v_a
         out[i] += 0.25 * ((w1[a] * Bw1[b] - w1[b] * Bw1[a]) - (w2[a] * Bw2[b] - w2[b] * Bw2[a]))
@@ -102,8 +91,8 @@ def regressor(alpha, alpha_dot, v_r, a_r, p_ddot, geometry):
     work = np.empty((6, 3))
     lin, ang, vec, u, s1, s2 = work[0], work[1], work[2], work[3], work[4], work[5]
     for j in range(3):
-        _mv_into(Jv[j], qa, lin)
-        _mv_into(Jw[j], qa, ang)
+        rb.mv_into(Jv[j], qa, lin)
+        rb.mv_into(Jw[j], qa, ang)
         for i in range(3):
             lin[i] += 0.25 * (a01[j, i] - a02[j, i])
             ang[i] += 0.25 * (al01[j, i] - al02[j, i])
@@ -112,11 +101,11 @@ def regressor(alpha, alpha_dot, v_r, a_r, p_ddot, geometry):
                 for r in range(3):
                     for c in range(3):
                         B[r, c] = R[r, k] * R[c, k]
-                _mv_into(B, ang, vec)
+                rb.mv_into(B, ang, vec)
                 _add_gyro_polarized(B, w1[0], w2[0], s1, s2, vec)
                 _project(Y, Jw[0], vec, col)
         else:
-            _mv_into(R, dirs[j - 1], u)
+            rb.mv_into(R, dirs[j - 1], u)
             for r in range(3):
                 for c in range(3):
                     B[r, c] = u[r] * u[c]
@@ -124,10 +113,10 @@ def regressor(alpha, alpha_dot, v_r, a_r, p_ddot, geometry):
             for i in range(3):
                 vec[i] = lin[i] + g[i]
             _project(Y, Jv[j], vec, _M1 if j == 1 else _M2)
-            _mv_into(perp, ang, vec)
+            rb.mv_into(perp, ang, vec)
             _add_gyro_polarized(perp, w1[j], w2[j], s1, s2, vec)
             _project(Y, Jw[j], vec, _I1 if j == 1 else _I2)
-            _mv_into(B, ang, vec)
+            rb.mv_into(B, ang, vec)
             _add_gyro_polarized(B, w1[j], w2[j], s1, s2, vec)
             _project(Y, Jw[j], vec, _IAX)
     return Y
