@@ -114,7 +114,7 @@ def _wrench_step(euler, euler_rates, joint_angles, joint_rates,
 
     - the attitude command carried to the estimate's time along its own derivatives
       (``AttitudeSetpoint.euler_at``), the joints' setpoint likewise
-      (``TrajectorySetpoint.at``; at age 0 that is the setpoint itself);
+      (``TrajectorySetpoint.at``: at age 0 the setpoint itself, not carried);
     - α = [Φ ζ], α_d = [Φ_d ζ_d] and their derivatives → the law, eqs. (36)–(40)
       (:func:`~ams_fc.control.inner_adaptive.law_step`);
     - τ → U₁ = u_z / R₃₃ and [U₂ U₃ U₄] = W⁻ᵀ τ_Φ, eq. (18) with errata 4.
@@ -123,7 +123,10 @@ def _wrench_step(euler, euler_rates, joint_angles, joint_rates,
     (U₁, moments (3,), joint torques (2,), θ̂⁺, d̂⁺).
     """
     euler_d, rates_d = carry_forward(euler_sp, euler_rates_sp, euler_accels_sp, att_age)
-    joints_d, joint_rates_d = carry_forward(joints_sp, joint_rates_sp, joint_accels_sp, sp_age)
+    # copies first, so that either branch gives the same (writable) array type
+    joints_d, joint_rates_d = joints_sp.copy(), joint_rates_sp.copy()
+    if sp_age != 0.0:
+        joints_d, joint_rates_d = carry_forward(joints_d, joint_rates_d, joint_accels_sp, sp_age)
     tau, _, _, theta_hat, d_hat = law_step(
         np.concatenate((euler, joint_angles)),
         np.concatenate((euler_rates, joint_rates)),
