@@ -45,9 +45,11 @@ class ParameterService:
 
     def service(self) -> None:
         """Per loop: stream the pending PARAM_VALUEs of each link."""
-        store = self.ctx.fw.params
-        names = store.names()
-        for link in self.ctx.links:
+        streaming = [link for link in self.ctx.links if link.param_queue]
+        if not streaming:  # the common case, at every wake-up of the FC's loop
+            return
+        names = self.ctx.fw.params.names()
+        for link in streaming:
             for _ in range(min(_PARAM_BURST, len(link.param_queue))):
                 i = link.param_queue.popleft()
                 link.send(self._param_value(names[i], i, len(names)))
