@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 from pymavlink import mavutil
 
@@ -121,6 +123,62 @@ def test_ctrl_c_stops_every_child_and_a_killed_runner_leaves_none(tmp_path: Path
     for pid in alive:  # no orphan outlives a failing test
         os.kill(int(pid), signal.SIGKILL)
     assert not alive, f"still running after the runner's {how}: {alive}"
+
+
+def test_jobs_score_and_print_the_runs_as_one_at_a_time(tmp_path: Path, capsys) -> None:
+    """``--jobs 2`` flies two runs at once in worker processes: the same metrics as one at
+    a time, and the same tables in the same order (only the real-time factors differ)."""
+    from tools.sitl import main
+
+    base = ["II", "--mode", "inproc", "--fidelity", "paper,firmware", "--duration", "3.5",
+            "--no-baseline", "--no-figures"]  # fmt: skip
+    printed = {}
+    for jobs in ("1", "2"):
+        assert main([*base, "--jobs", jobs, "--out", str(tmp_path / jobs)]) == 0
+        out = capsys.readouterr().out.replace(str(tmp_path / jobs), "OUT")
+        printed[jobs] = re.sub(r"real-time factor [0-9.]+×.*", "", out)
+
+    def rms(root: Path) -> dict:
+        runs = root.glob("*/metrics.json")
+        return {m.parent.name: json.loads(m.read_text())["rms"] for m in runs}
+
+    assert len(rms(tmp_path / "1")) == 2 and rms(tmp_path / "2") == rms(tmp_path / "1")
+    assert printed["2"] == printed["1"] and printed["1"].count("scenario II, ") == 2
+    summaries = [(tmp_path / jobs / "summary.txt").read_text() for jobs in ("1", "2")]
+    assert summaries[0] == summaries[1]
+
+
+def test_ctrl_c_with_jobs_ends_the_workers_and_every_flight_they_started(tmp_path: Path) -> None:
+    """Two runs over MAVLink flying at once (``--jobs 2``): Ctrl-C terminates the workers,
+    and each worker's FC, plant and ground script end with it (PR_SET_PDEATHSIG): the
+    runner says so (exit 130), none of the six is left running."""
+    runs = ("I_firmware_adaptive_d-0.20_s0", "I_firmware_adaptive_d+0.20_s0")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.sitl", "I", "--mass-error=-0.2,0.2", "--no-baseline",
+         "--no-figures", "--jobs", "2", "--out", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180  # a bound against a hang: both compile when cold
+        truths = [tmp_path / run / "truth.npy" for run in runs]
+        while not all(t.exists() and t.stat().st_size > 4096 for t in truths):  # both flying
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, "the two runs were not both flying in 180 s"
+            time.sleep(0.1)
+        flights = [
+            p for p in psutil.Process(proc.pid).children(recursive=True) if p.ppid() != proc.pid
+        ]  # the workers' children
+        assert len(flights) == 6
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err
+    assert not any((tmp_path / run / "metrics.json").exists() for run in runs)  # stopped
+    _, alive = psutil.wait_procs(flights, timeout=30)  # SIGTERM: each closes its logs, then exits
+    for p in alive:  # no orphan outlives a failing test
+        p.kill()
+    assert not alive, f"still running after Ctrl-C: {[p.pid for p in alive]}"
 
 
 def _running(pid: str) -> bool:

@@ -9,16 +9,10 @@ turns into the same interrupt) the workers are stopped before the interrupt prop
 
 from __future__ import annotations
 
-import multiprocessing
-import signal
-import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
-from tqdm import tqdm
-
+from tools.pool import WorkerDiedError, run_in_workers
 from tools.run_spec import RunSpec
 from tools.sitl import run_inproc
 
@@ -46,47 +40,18 @@ def fly(task: RunTask) -> dict:
     return {**record, "metrics": metrics}
 
 
-def _init_worker() -> None:
-    # Ctrl-C reaches the whole process group: the parent alone decides, and terminates us.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # The runner's (disabled) progress bar would create tqdm's multiprocessing lock, a named
-    # semaphore that a terminated worker leaks; a thread lock is all one run needs.
-    tqdm.set_lock(threading.RLock())
-
-
 def run_local(tasks: Sequence[RunTask], workers: int, record: Callable[[dict], None]) -> None:
-    """``workers`` spawned processes (spawn: no forked copy of the parent's threads or
-    numba state), one run per task, results in the order they finish. A worker that dies
-    (killed, out of memory) stops the campaign with RuntimeError rather than leaving its
-    run waited for: what was recorded stays, and resuming flies the rest."""
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker)
+    """``workers`` local processes (:func:`tools.pool.run_in_workers`), one run per task,
+    results in the order they finish. A worker that dies (killed, out of memory) stops the
+    campaign with RuntimeError rather than leaving its run waited for: what was recorded
+    stays, and resuming flies the rest. On an interrupt the runs in flight are not
+    recorded: resume does them again."""
     try:
-        futures = [pool.submit(fly, task) for task in tasks]
-        for future in as_completed(futures):
-            record(future.result())
-    except BrokenProcessPool:
-        _stop(pool)
+        run_in_workers(fly, tasks, workers, record)
+    except WorkerDiedError as err:
         raise RuntimeError(
-            "a worker process died (killed, or out of memory); the runs recorded are kept: "
-            "the same command continues the campaign"
+            f"{err}; the runs recorded are kept: the same command continues the campaign"
         ) from None
-    except BaseException:
-        _stop(pool)  # the interrupted runs are not recorded: resume does them again
-        raise
-    pool.shutdown()
-
-
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """Cancel what has not started and terminate the workers (they ignore SIGINT, and a run
-    in progress would otherwise finish first): every child of this process is the pool's."""
-    pool.shutdown(wait=False, cancel_futures=True)
-    children = multiprocessing.active_children()
-    for child in children:
-        child.terminate()
-    for child in children:
-        child.join()
-    pool.shutdown(wait=True)  # its manager thread sees the workers gone and frees the queues
 
 
 def run_dask(

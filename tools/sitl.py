@@ -2,12 +2,16 @@
 
     ams-sitl SCENARIO [--mode mavlink|inproc] [--fidelity paper|firmware[,…]]
              [--mass-error D[,…]] [--seed N] [--controller adaptive|baseline]
-             [--duration S] [--out DIR] [--realtime] [--plant-timeout S]
+             [--duration S] [--out DIR] [--realtime] [--plant-timeout S] [--jobs N]
              [--plant-link-loss P --plant-link-jitter-ms J …] [--ground-link-… ]
 
 SCENARIO is a name from tools/scenarios (I, II, …), a TOML path, or ``all`` (I and II).
 Several fidelities and mass errors may be given comma-separated; every combination is
-flown. Each run writes DIR/<run>/metrics.json (docs/conventions.md schema plus extras), figures
+flown, ``--jobs`` of them at once (default: one per CPU), each in a worker process: a
+lockstep flight over MAVLink keeps about one core busy (its FC and plant take turns), so
+on two cores ``all`` takes about half the wall time of one run at a time; the tables
+still print in order (``--help`` says how the results compare). Each
+run writes DIR/<run>/metrics.json (docs/conventions.md schema plus extras), figures
 (positions, angles, end effector) and the time series (series.npz); the table beside the
 paper's is printed.
 
@@ -24,8 +28,11 @@ the firmware. Time is the plant's simulated clock (lockstep).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import io
 import json
+import os
 import sys
 import time
 from collections import deque
@@ -55,6 +62,7 @@ from tools.mass_estimate import MassTrace, pickup_adaptation, write_mass_figure
 from tools.metrics import ErrorLog, cell_text, format_table
 from tools.netem import add_fault_options, fault_from_args
 from tools.plots import write_figures
+from tools.pool import WorkerDiedError, run_in_workers
 from tools.run_spec import RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, Scenario, load_scenario, scenario_names
 from tools.sitl_mavlink import NetemSpec, run_mavlink
@@ -292,6 +300,17 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="lockstep: resends of one HIL_SENSOR before the plant gives up (ams-plant "
         "--resends; default 3)",
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="runs flown at once, each in a worker process of its own (default: the CPU "
+        "count; 1 with --realtime, whose flights need their cores). Tables print in the "
+        "runs' order. In process the results are those of one run at a time, to the bit; "
+        "over MAVLink a flight also depends on when the ground script's setpoints arrive, "
+        "which the other runs' load moves: cells within a few per cent (docs/fc_process.md). "
+        "--jobs 1 to watch one vehicle at a time in a ground station",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", choices=["adaptive", "baseline"], default="adaptive")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
@@ -326,6 +345,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
             raise ValueError("--seed: must be non-negative")
         if args.realtime and args.mode != "mavlink":
             raise ValueError("--realtime: only with --mode mavlink (in process is lockstep)")
+        if args.jobs is None:
+            args.jobs = 1 if args.realtime else os.cpu_count() or 1
+        if not 1 <= args.jobs <= 256:
+            raise ValueError("--jobs: must be in [1, 256]")
+        if args.realtime and args.jobs > 1:
+            raise ValueError("--jobs: 1 with --realtime (flights on the wall clock share no cores)")
         args.netem = NetemSpec(
             fault_from_args(args, "plant_link_"), fault_from_args(args, "ground_link_"), args.seed
         )
@@ -399,7 +424,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with ctrl_c_interrupts():  # even started as a background job (SIGINT ignored)
             return _main(argv)
-    except KeyboardInterrupt:  # the children are already stopped (run_mavlink's finally)
+    except KeyboardInterrupt:  # the children are already stopped: run_mavlink's finally, or
+        # with --jobs the workers terminated and their FCs and plants dying with them
         print("ams-sitl: interrupted", file=sys.stderr)
         return 130
 
@@ -413,26 +439,76 @@ def _main(argv: list[str] | None) -> int:
         for fidelity in args.fidelities
         for delta in args.mass_errors
     ]
-    results = [m for m in (_fly(spec, args, out_root) for spec in specs) if m is not None]
-    failed = len(specs) - len(results)
-    if len(results) > 1:
-        table = summary_table(results)
-        print(table)
-        (out_root / "summary.txt").write_text(table, encoding="utf-8")
-    if args.baseline:  # the same firmware runs by the PX4-style baseline, side by side
-        pairs = []
-        for adaptive in (m for m in results if m["fidelity"] == "firmware"):
-            spec = RunSpec(adaptive["scenario"], "firmware", adaptive["mass_error"], args.seed,
-                           "baseline", args.duration)  # fmt: skip
-            baseline = _fly(spec, args, out_root)
-            failed += baseline is None
-            if baseline is not None:
-                pairs.append((adaptive, baseline))
-        if pairs:
-            table = comparison_table(pairs)
+    # The same firmware runs by the PX4-style baseline, flown after them, side by side.
+    firmware = [s for s in specs if s.fidelity == "firmware"]
+    baselines = [dataclasses.replace(s, controller="baseline") for s in firmware]
+    runs = [*specs, *(baselines if args.baseline else [])]
+    results: list[dict | None] = []
+
+    def done(i: int, metrics: dict | None) -> None:
+        results.append(metrics)
+        flown = [m for m in results if m is not None]
+        if i == len(specs) - 1 and len(flown) > 1:  # every run of the table is in
+            table = summary_table(flown)
             print(table)
-            (out_root / "adaptive_vs_baseline.txt").write_text(table, encoding="utf-8")
-    return 1 if failed else 0
+            (out_root / "summary.txt").write_text(table, encoding="utf-8")
+
+    try:
+        _fly_all(runs, args, out_root, done)
+    except WorkerDiedError as err:
+        print(f"ams-sitl: {err}", file=sys.stderr)
+        return 1
+    pairs = []
+    if args.baseline:
+        adaptive = [m for s, m in zip(specs, results, strict=False) if s.fidelity == "firmware"]
+        pairs = [(a, b) for a, b in zip(adaptive, results[len(specs) :], strict=True) if a and b]
+    if pairs:
+        table = comparison_table(pairs)
+        print(table)
+        (out_root / "adaptive_vs_baseline.txt").write_text(table, encoding="utf-8")
+    return 1 if None in results else 0
+
+
+def _fly_all(
+    runs: list[RunSpec],
+    args: argparse.Namespace,
+    out_root: Path,
+    done: Callable[[int, dict | None], None],
+) -> None:
+    """Fly ``runs``, ``args.jobs`` at a time; ``done(i, metrics)`` in the runs' order, each
+    after its table is printed. One run, or ``--jobs 1``, flies in this process."""
+    if args.jobs == 1 or len(runs) == 1:
+        for i, spec in enumerate(runs):
+            done(i, _fly(spec, args, out_root))
+        return
+    arrived: dict[int, tuple[dict | None, str, str]] = {}
+    printed = 0
+
+    def record(result: tuple[int, dict | None, str, str]) -> None:
+        nonlocal printed
+        i, metrics, out, err = result
+        arrived[i] = (metrics, out, err)
+        while printed in arrived:  # in the runs' order, each as soon as those before it are
+            metrics, out, err = arrived.pop(printed)
+            sys.stdout.write(out)
+            sys.stdout.flush()
+            sys.stderr.write(err)
+            done(printed, metrics)
+            printed += 1
+
+    jobs = [(i, spec, args, out_root) for i, spec in enumerate(runs)]
+    run_in_workers(_fly_captured, jobs, min(args.jobs, len(runs)), record)
+
+
+def _fly_captured(
+    job: tuple[int, RunSpec, argparse.Namespace, Path],
+) -> tuple[int, dict | None, str, str]:
+    """:func:`_fly` in a worker, its output captured for the parent to print in order."""
+    i, spec, args, out_root = job
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        metrics = _fly(spec, args, out_root)
+    return i, metrics, out.getvalue(), err.getvalue()
 
 
 def _fly(spec: RunSpec, args: argparse.Namespace, out_root: Path) -> dict | None:
