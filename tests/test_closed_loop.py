@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from tools.inproc import run_inproc
 from tools.run_spec import RunSpec
 from tools.scenario import CELLS
-from tools.sitl import main, run_inproc
+from tools.sitl import main
 
 
 def test_metrics_schema_and_a_short_paper_flight(tmp_path):

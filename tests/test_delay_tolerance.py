@@ -7,8 +7,8 @@ import json
 import pytest
 
 from tools.delay_tolerance import CELLS, main
+from tools.inproc import run_inproc
 from tools.run_spec import RunSpec
-from tools.sitl import run_inproc
 
 
 def test_the_defaults_fly_5_ms_of_loop_delay_within_twice_the_undelayed_cells(tmp_path, capsys):

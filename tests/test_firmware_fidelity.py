@@ -17,10 +17,11 @@ from ams_fc.estimation.config import ArmConfig
 from sim_plant.config import PlantConfig
 from tests.flight_harness import hover_flight
 from tools.goals import FIRMWARE_FLOORS, Outcome, goals
+from tools.inproc import run_inproc
 from tools.metrics import ErrorLog, format_table
 from tools.run_spec import AUTHORITY_FRACTION, RunSpec, plant_config, run_metrics
 from tools.scenario import CELLS, load_scenario
-from tools.sitl import run_inproc, summary_table
+from tools.sitl import summary_table
 from tools.tilt_floor import tilt_floor
 from tools.trajectory import Reference
 

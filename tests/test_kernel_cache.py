@@ -34,7 +34,7 @@ _LOADED_IN_LOOP = """
 import json
 import sys
 from numba.core.registry import CPUDispatcher
-import tools.sitl as sitl
+import tools.inproc as inproc
 from tools.run_spec import RunSpec
 
 def specializations():
@@ -46,7 +46,7 @@ def specializations():
     return seen
 
 marks = {}
-warm = sitl.warm_kernels
+warm = inproc.warm_kernels
 def warm_then_mark(*args):
     spent = warm(*args)
     marks["before"] = specializations()
@@ -54,9 +54,9 @@ def warm_then_mark(*args):
 def observe(firmware, plant):
     if plant.t_us >= END_US and "after" not in marks:
         marks["after"] = specializations()
-sitl.warm_kernels = warm_then_mark
+inproc.warm_kernels = warm_then_mark
 END_US = 5_900_000
-sitl.run_inproc(RunSpec("I", "firmware", -0.2, duration=6.0), observer=observe)
+inproc.run_inproc(RunSpec("I", "firmware", -0.2, duration=6.0), observer=observe)
 before, after = marks["before"], marks["after"]
 print(json.dumps({k: n - before.get(k, 0) for k, n in after.items() if n != before.get(k, 0)}))
 """

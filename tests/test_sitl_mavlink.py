@@ -25,8 +25,8 @@ import pytest
 from pymavlink import mavutil
 
 from tests.helpers import default_sigint
+from tools.inproc import run_inproc
 from tools.run_spec import RunSpec
-from tools.sitl import run_inproc
 from tools.sitl_mavlink import run_mavlink
 
 DURATION = 6.0  # s: the climb (0–5 s) and the first second of the circle (scored)

@@ -43,10 +43,10 @@ from pathlib import Path
 from ams_common.cli import CliParser
 from tools import bench_dynamics
 from tools.bench_rotorpy import fly_rotorpy
+from tools.inproc import run_inproc
 from tools.interrupts import sigterm_as_interrupt
 from tools.run_spec import RunSpec
 from tools.scenario import load_scenario
-from tools.sitl import run_inproc
 from tools.sitl_mavlink import run_mavlink
 
 __all__ = ["SECTIONS", "BenchConfig", "main", "run_bench"]

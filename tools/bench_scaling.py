@@ -32,10 +32,10 @@ import numpy as np
 from ams_common.cli import CliParser
 from sim_plant.config import PlantConfig
 from tools.campaign import CampaignConfig, run_campaign
+from tools.inproc import run_inproc
 from tools.metrics import ErrorLog
 from tools.run_spec import RunSpec
 from tools.scenario import load_scenario
-from tools.sitl import run_inproc
 
 __all__ = ["measure_duration", "measure_memory", "measure_workers"]
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from tools.inproc import run_inproc
 from tools.pool import WorkerDiedError, run_in_workers
 from tools.run_spec import RunSpec
-from tools.sitl import run_inproc
 
 __all__ = ["ENGINES", "RunTask", "fly", "run_dask", "run_local"]
 

@@ -18,10 +18,10 @@ import dataclasses
 
 from ams_common.cli import CliParser
 from tools.goals import goals
+from tools.inproc import run_inproc
 from tools.metrics import cell_text
 from tools.run_spec import RunSpec
 from tools.scenario import CELLS, load_scenario
-from tools.sitl import run_inproc
 from tools.tilt_floor import tilt_floor
 
 __all__ = ["ablations", "main"]

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ams_common.cli import CliParser
+from tools.inproc import run_inproc
 from tools.run_spec import RunSpec, plant_config
 from tools.scenario import load_scenario
-from tools.sitl import run_inproc
 
 __all__ = ["CELLS", "Row", "fly", "main"]
 

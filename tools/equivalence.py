@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from ams_common.cli import CliParser, write_json_atomic
+from tools.inproc import run_inproc
 from tools.run_spec import RunSpec
 from tools.scenario import CELLS
-from tools.sitl import run_inproc
 from tools.sitl_mavlink import run_mavlink
 
 __all__ = ["FLOAT32_STEP", "compare", "main"]

@@ -41,9 +41,9 @@ _SCORED_S = 0.2  # of the scoring window, so the scoring's kernels run too
 
 def precompile(parts: tuple[str, ...] = tuple(PARTS)) -> float:
     """Fly the short runs of ``parts`` in this process; returns the seconds compiling."""
-    from tools.run_spec import RunSpec  # the runner imports the whole stack
+    from tools.inproc import run_inproc  # the runner imports the whole stack
+    from tools.run_spec import RunSpec
     from tools.scenario import load_scenario
-    from tools.sitl import run_inproc
 
     spent: list[float] = []
     with install_timer("numba:compile", spent.append):

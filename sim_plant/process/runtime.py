@@ -58,7 +58,7 @@ class PayloadEvent:
     """At simulated time ``t_us`` the gripper takes a point payload of ``mass`` kg.
 
     Applied at the first step starting at or after ``t_us``, after the FC's answer for
-    that step and before the physics step: the same instant as ``tools.sitl.run_inproc``.
+    that step and before the physics step: the same instant as ``tools.inproc.run_inproc``.
     """
 
     t_us: int

@@ -21,8 +21,8 @@ from ams_fc.failsafe import FailsafeConfig
 from ams_fc.firmware import Firmware, FirmwareConfig
 from sim_plant.plant import Plant
 from tests.faults.catalog import fault
+from tools.inproc import run_inproc
 from tools.run_spec import RunSpec
-from tools.sitl import run_inproc
 
 STRESS_S = float(os.environ.get("AMS_STRESS_S", "60"))
 STRESS_WIND = 3.0  # × the scored disturbance ranges (see the stress test)
