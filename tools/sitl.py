@@ -256,8 +256,9 @@ def _main(argv: list[str] | None) -> int:
         return 1
     pairs = []
     if args.baseline:
-        adaptive = [m for s, m in zip(specs, results, strict=False) if s.fidelity == "firmware"]
-        pairs = [(a, b) for a, b in zip(adaptive, results[len(specs) :], strict=True) if a and b]
+        ran, base = results[: len(specs)], results[len(specs) :]
+        adaptive = [m for s, m in zip(specs, ran, strict=True) if s.fidelity == "firmware"]
+        pairs = [(a, b) for a, b in zip(adaptive, base, strict=True) if a and b]
     if pairs:
         table = comparison_table(pairs)
         print(table)
@@ -277,15 +278,14 @@ def _fly_all(
         for i, spec in enumerate(runs):
             done(i, _fly(spec, args, out_root))
         return
-    arrived: dict[int, tuple[dict | None, str, str]] = {}
+    arrived: dict[int, tuple[int, dict | None, str, str]] = {}
     printed = 0
 
     def record(result: tuple[int, dict | None, str, str]) -> None:
         nonlocal printed
-        i, metrics, out, err = result
-        arrived[i] = (metrics, out, err)
+        arrived[result[0]] = result
         while printed in arrived:  # in the runs' order, each as soon as those before it are
-            metrics, out, err = arrived.pop(printed)
+            _, metrics, out, err = arrived.pop(printed)
             sys.stdout.write(out)
             sys.stdout.flush()
             sys.stderr.write(err)
