@@ -24,6 +24,8 @@ ON_ITS_FEET_M = 0.45  # truth body height on the ground: 0.40 m (the landing gea
 
 
 def _truth(tmp_path: Path) -> np.ndarray:
+    """The plant's truth log, read after the stack has stopped: the plant writes the last
+    rows at its SIGTERM (``sitl`` stops it so), nothing to wait for."""
     return np.load(tmp_path / "truth.npy")["q"]
 
 
@@ -51,7 +53,6 @@ def test_offboard_setpoints_lost_hold_then_land(tmp_path: Path) -> None:
         assert p.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
         p.wait("the landing", lambda: p.mode() == PX4_AUTO_LAND, timeout=120.0)
         p.wait("the disarm after landing", lambda: not p.heartbeat().armed, timeout=300.0)
-        time.sleep(1.0)  # the truth log is flushed every simulated second
     assert _landed_upright(_truth(tmp_path))
 
 
@@ -72,7 +73,6 @@ def test_mocap_loss_lands_on_the_estimate(tmp_path: Path) -> None:
         p.wait("the failsafe", lambda: p.text_seen("sensor data stale (no_aiding"))
         assert p.text_seen("landing")
         p.wait("the disarm after landing", lambda: not p.heartbeat().armed)
-        time.sleep(1.0)
     assert _landed_upright(_truth(tmp_path))
 
 
@@ -116,7 +116,6 @@ def test_a_position_loop_that_keeps_raising_lands_on_what_still_works(tmp_path: 
         p.wait("the failsafe", lambda: p.critical_seen("Failsafe: outer task failing"))
         assert p.text_seen("landing")
         p.wait("the disarm after landing", lambda: not p.heartbeat().armed)
-        time.sleep(1.0)
     stats = sim.read_stats()  # written at exit: the final counts
     assert _landed_upright(_truth(tmp_path))
     outer = stats["tasks"]["outer"]

@@ -330,8 +330,16 @@ def test_ground_script_flies_only_with_the_key(tmp_path: Path) -> None:
             "--connect", f"udpin:{HOST}:{stack.ground_ports[0]}", "--duration", "1",
             "--no-land",
         ]  # fmt: skip
+        # Booted and ready to arm first: the unkeyed script's every wait but the ARM's
+        # COMMAND_ACK then ends at once, and the ACK's (which never comes) is its --timeout
+        # of wall time with the lockstep pair flying flat out: 5 s, not the boot's margin.
+        ready = Client(stack.ground_ports[0])
+        try:
+            wait_ready(ready)
+        finally:
+            ready.close()
         unkeyed = subprocess.run(
-            [*base, "--timeout", "15"], capture_output=True, text=True, timeout=120
+            [*base, "--timeout", "5"], capture_output=True, text=True, timeout=120
         )
         assert unkeyed.returncode == 1
         assert "timed out" in unkeyed.stderr and "COMMAND_ACK" in unkeyed.stderr
