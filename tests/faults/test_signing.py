@@ -330,16 +330,18 @@ def test_ground_script_flies_only_with_the_key(tmp_path: Path) -> None:
             "--connect", f"udpin:{HOST}:{stack.ground_ports[0]}", "--duration", "1",
             "--no-land",
         ]  # fmt: skip
-        # Booted and ready to arm first: the unkeyed script's every wait but the ARM's
-        # COMMAND_ACK then ends at once, and the ACK's (which never comes) is its --timeout
-        # of wall time with the lockstep pair flying flat out: 5 s, not the boot's margin.
+        # Booted and ready to arm first, so that the unkeyed script's --timeout (wall
+        # seconds per wait, the lockstep pair flying flat out meanwhile) need not cover the
+        # boot: its waits before the ARM — a heartbeat (1 Hz of vehicle time), the 0.5 s
+        # pre-stream — are paced by the flight, and 8 s holds them down to a real-time
+        # factor of 1/8; the ARM's COMMAND_ACK, which never comes, then takes the 8 s.
         ready = Client(stack.ground_ports[0])
         try:
             wait_ready(ready)
         finally:
             ready.close()
         unkeyed = subprocess.run(
-            [*base, "--timeout", "5"], capture_output=True, text=True, timeout=120
+            [*base, "--timeout", "8"], capture_output=True, text=True, timeout=120
         )
         assert unkeyed.returncode == 1
         assert "timed out" in unkeyed.stderr and "COMMAND_ACK" in unkeyed.stderr
