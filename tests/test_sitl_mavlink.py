@@ -10,6 +10,7 @@ arrive). Measured over 8 s of scenario I: the trajectories differ by < 1 mm and 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -115,13 +116,7 @@ def test_ctrl_c_stops_every_child_and_a_killed_runner_leaves_none(tmp_path: Path
         assert proc.returncode == 130 and "interrupted" in err
     else:
         assert proc.returncode == -signal.SIGKILL
-    deadline = time.monotonic() + 30  # SIGTERM: each closes its logs, then exits
-    alive = children
-    while alive and time.monotonic() < deadline:
-        time.sleep(0.1)
-        alive = [pid for pid in alive if _running(pid)]
-    for pid in alive:  # no orphan outlives a failing test
-        os.kill(int(pid), signal.SIGKILL)
+    alive = _left_running(children)
     assert not alive, f"still running after the runner's {how}: {alive}"
 
 
@@ -166,7 +161,9 @@ def test_ctrl_c_with_jobs_ends_the_workers_and_every_flight_they_started(tmp_pat
             assert time.monotonic() < deadline, "the two runs were not both flying in 180 s"
             time.sleep(0.1)
         flights = [
-            p for p in psutil.Process(proc.pid).children(recursive=True) if p.ppid() != proc.pid
+            str(p.pid)
+            for p in psutil.Process(proc.pid).children(recursive=True)
+            if p.ppid() != proc.pid
         ]  # the workers' children
         assert len(flights) == 6
         proc.send_signal(signal.SIGINT)
@@ -175,10 +172,22 @@ def test_ctrl_c_with_jobs_ends_the_workers_and_every_flight_they_started(tmp_pat
         proc.kill()
     assert proc.returncode == 130 and "interrupted" in err
     assert not any((tmp_path / run / "metrics.json").exists() for run in runs)  # stopped
-    _, alive = psutil.wait_procs(flights, timeout=30)  # SIGTERM: each closes its logs, then exits
-    for p in alive:  # no orphan outlives a failing test
-        p.kill()
-    assert not alive, f"still running after Ctrl-C: {[p.pid for p in alive]}"
+    alive = _left_running(flights)
+    assert not alive, f"still running after Ctrl-C: {alive}"
+
+
+def _left_running(pids: list[str], timeout: float = 30.0) -> list[str]:
+    """The processes of ``pids`` still running after ``timeout`` s (on SIGTERM each closes
+    its logs, then exits); those are killed, so that no orphan outlives a failing test."""
+    deadline = time.monotonic() + timeout
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [pid for pid in alive if _running(pid)]
+    for pid in alive:
+        with contextlib.suppress(ProcessLookupError):  # it may end in between
+            os.kill(int(pid), signal.SIGKILL)
+    return alive
 
 
 def _running(pid: str) -> bool:
